@@ -1,0 +1,123 @@
+"""Line meshes embedded in 3-D for scikit-fem.
+
+scikit-fem 12's :class:`skfem.MeshLine1` assumes its points live on the real
+line: with 3-D points its affine mapping is built from the first coordinate
+only and every basis on it silently integrates garbage.  ``MeshLine3D`` keeps
+the reference element ``[0, 1]`` and maps it onto a straight segment in R^3,
+
+    x(X) = x_0 + (x_1 - x_0) X,        DF = x_1 - x_0 (a 3 x 1 matrix),
+
+with the length ``|DF|`` as the measure and the Moore-Penrose inverse
+``DF^T / |DF|^2`` as ``invDF``, so gradients come out as tangential
+derivatives ``d/ds`` along the strip.  Everything else (DOF numbering,
+``refined()``, ``Mesh.save``, assembly, ``condense``/``solve``) is scikit-fem's.
+"""
+from dataclasses import dataclass
+
+import numpy as np
+from skfem.mapping import Mapping
+from skfem.mesh import MeshLine1
+
+
+class MappingLine3D(Mapping):
+    """Affine map of the reference line onto straight segments in R^3."""
+
+    def __init__(self, mesh, tind=None):
+        self.mesh = mesh
+        self.tind = tind
+        self.dim = 1  # reference dimension
+        t = mesh.t if tind is None else mesh.t[:, tind]
+        self.b = mesh.p[:, t[0]]                    # (3, nt)
+        self.A = (mesh.p[:, t[1]] - self.b)[:, None]  # (3, 1, nt)
+        self.length = np.sqrt(np.sum(self.A[:, 0] ** 2, axis=0))  # (nt,)
+
+    def _sel(self, arr, tind):
+        if tind is None or self.tind is not None:
+            return arr
+        return arr[..., tind]
+
+    def F(self, X, tind=None):
+        A, b = self._sel(self.A, tind), self._sel(self.b, tind)
+        if X.ndim == 2:                       # (1, nqp)
+            return b[:, :, None] + A[:, 0, :, None] * X[0][None, None, :]
+        return b[:, :, None] + A[:, 0, :, None] * X[0][None]  # (1, nt, nqp)
+
+    def invF(self, x, tind=None):
+        A, b = self._sel(self.A, tind), self._sel(self.b, tind)
+        L2 = np.sum(A[:, 0] ** 2, axis=0)
+        y = x - b[:, :, None]
+        return (np.einsum('ik,ikl->kl', A[:, 0], y) / L2[:, None])[None]
+
+    def detDF(self, X, tind=None):
+        L = self._sel(self.length, tind)
+        return np.tile(L, (X.shape[-1], 1)).T
+
+    def DF(self, X, tind=None):
+        A = self._sel(self.A, tind)
+        return np.repeat(A[..., None], X.shape[-1], axis=-1)
+
+    def invDF(self, X, tind=None):
+        A = self._sel(self.A, tind)
+        L2 = np.sum(A[:, 0] ** 2, axis=0)
+        inv = np.transpose(A, (1, 0, 2)) / L2          # (1, 3, nt)
+        return np.repeat(inv[..., None], X.shape[-1], axis=-1)
+
+    def G(self, X, find=None):
+        facets = self.mesh.facets if find is None else self.mesh.facets[:, find]
+        pts = self.mesh.p[:, facets[0]]                  # (3, nf)
+        return np.repeat(pts[:, :, None], X.shape[-1], axis=-1)
+
+    def detDG(self, X, find=None):
+        nf = self.mesh.facets.shape[1] if find is None else len(find)
+        return np.ones((nf, X.shape[-1]))
+
+    def normals(self, X, tind, find, t2f):
+        """Outward unit tangents at the end points of the elements ``tind``."""
+        t = self.mesh.t[:, tind]
+        tangent = self.mesh.p[:, t[1]] - self.mesh.p[:, t[0]]
+        tangent = tangent / np.sqrt(np.sum(tangent ** 2, axis=0))
+        sign = np.where(t2f[1, tind] == find, 1.0, -1.0)
+        return np.repeat((tangent * sign)[:, :, None], X.shape[-1], axis=-1)
+
+
+@dataclass(repr=False)
+class MeshLine3D(MeshLine1):
+    """A mesh of straight two-node line elements with points in R^3.
+
+    ``doflocs`` is ``(3, nnodes)``, ``t`` is ``(2, nelems)``; element node
+    order is kept (``t[0]`` is the start node, ``t[1]`` the end node).
+    """
+
+    sort_t: bool = False
+
+    def __post_init__(self):
+        super().__post_init__()
+        if self.doflocs.shape[0] != 3:
+            raise ValueError("MeshLine3D needs points shaped (3, nnodes), got "
+                             f"{self.doflocs.shape}")
+
+    def _mapping(self):
+        if not hasattr(self, '_cached_mapping'):
+            self._cached_mapping = MappingLine3D(self)
+        return self._cached_mapping
+
+    def param(self):
+        """Length of the longest element."""
+        return float(np.max(self.lengths()))
+
+    def lengths(self):
+        """Element lengths, shape ``(nelems,)``."""
+        d = self.p[:, self.t[1]] - self.p[:, self.t[0]]
+        return np.sqrt(np.sum(d ** 2, axis=0))
+
+    def element_finder(self, mapping=None):
+        raise NotImplementedError("point location is not defined on a line "
+                                  "mesh embedded in 3-D")
+
+    @staticmethod
+    def strip_extra_coordinates(p):
+        return p
+
+    def __mul__(self, other):
+        raise NotImplementedError("tensor products of embedded line meshes "
+                                  "are not defined")

@@ -1,0 +1,186 @@
+"""Results of a solve: histories over the stored increments (0 = undeformed)."""
+import numpy as np
+
+
+class Result:
+    """Increment-by-increment history of a solve.
+
+    Row ``k`` of every array is increment ``k``; row 0 is the undeformed
+    state.  When a run stops early (``status != "completed"``) the rows hold
+    every increment that converged before it stopped.
+    """
+
+    def __init__(self, model, problem, store="full"):
+        if store not in ("full", "history"):
+            raise ValueError("store must be 'full' or 'history'")
+        self.model = model
+        self.formulation = problem.formulation
+        self.store = store
+        self.status = "completed"
+        self.message = ""
+        self.failed_increment = None
+        self._presc_nodes = np.unique(problem.presc_node)
+        self._t, self._lp, self._phi, self._active = [], [], [], []
+        self._x, self._R, self._N, self._lam = [], [], [], []
+        self._xp, self._Rp = [], []
+        self.newton_iterations, self.residuals, self.cutbacks = [], [], []
+
+    # -- filled by the solver ------------------------------------------------
+    def _append(self, state, ev, stats, cuts):
+        self._t.append(state.t)
+        self._lp.append(state.l_p.copy())
+        self._phi.append(ev.phi.copy())
+        self._active.append(ev.active.copy())
+        self._xp.append(state.x[:, self._presc_nodes].copy())
+        self._Rp.append(ev.R[:, self._presc_nodes].copy())
+        if self.store == "full":
+            self._x.append(state.x.copy())
+            self._R.append(ev.R.copy())
+            self._N.append(ev.ms["N"].copy())
+            self._lam.append(ev.ms["lam_e"].copy())
+        self.newton_iterations.append(stats.iterations)
+        self.residuals.append(np.array(stats.residuals))
+        self.cutbacks.append(cuts)
+
+    def _stop(self, status, message, increment):
+        self.status, self.message, self.failed_increment = status, message, increment
+
+    # -- histories -----------------------------------------------------------
+    @property
+    def ok(self):
+        return self.status == "completed"
+
+    @property
+    def n_increments(self):
+        """Number of converged increments (rows minus one)."""
+        return len(self._t) - 1
+
+    @property
+    def t(self):
+        """Load-path parameter of each stored increment."""
+        return np.array(self._t)
+
+    @property
+    def peel_length(self):
+        """``l_p`` of each peeling strip, ``(n+1, n_peeling_strips)``."""
+        return np.array(self._lp).reshape(len(self._t), self.model.npeel)
+
+    @property
+    def phi(self):
+        """Peel function at the converged state, ``(n+1, n_peeling_strips)``."""
+        return np.array(self._phi).reshape(len(self._t), self.model.npeel)
+
+    @property
+    def peeling(self):
+        """Whether each front advanced in that increment, ``(n+1, npeel)``."""
+        return np.array(self._active).reshape(len(self._t), self.model.npeel)
+
+    def _need_full(self):
+        if self.store != "full":
+            raise ValueError("this result was stored with store='history'; "
+                             "solve with store='full' for member fields")
+
+    @property
+    def positions(self):
+        """Current positions of every mesh node, ``(n+1, 3, nnodes)``."""
+        self._need_full()
+        return np.array(self._x)
+
+    @property
+    def axial_force(self):
+        """Axial force ``N = A tau / lambda_e`` of every element, ``(n+1, nelems)``."""
+        self._need_full()
+        return np.array(self._N)
+
+    @property
+    def elastic_stretch(self):
+        """``lambda_e = l / l*`` of every element, ``(n+1, nelems)``."""
+        self._need_full()
+        return np.array(self._lam)
+
+    @property
+    def cauchy_stress(self):
+        """``sigma = tau / lambda_e = N / A`` of every element."""
+        return self.axial_force / self.model.A
+
+    def _node_index(self, node):
+        m = self.model
+        if not 0 <= int(node) < m.n_user_nodes:
+            raise KeyError(f"unknown node id {node}")
+        return int(node)
+
+    def position(self, node):
+        node = self._node_index(node)
+        hit = np.nonzero(self._presc_nodes == node)[0]
+        if hit.size:
+            return np.array(self._xp)[:, :, hit[0]]
+        self._need_full()
+        return np.array(self._x)[:, :, node]
+
+    def displacement(self, node):
+        """Displacement of a node, ``(n+1, 3)``."""
+        return self.position(node) - self.model.X[:, self._node_index(node)]
+
+    def reaction(self, node):
+        """Force applied to a node to hold it, ``(n+1, 3)`` (zero on free DOFs
+        up to the Newton tolerance)."""
+        node = self._node_index(node)
+        hit = np.nonzero(self._presc_nodes == node)[0]
+        if hit.size:
+            return np.array(self._Rp)[:, :, hit[0]]
+        self._need_full()
+        return np.array(self._R)[:, :, node]
+
+    def strip_force(self, strip):
+        """Axial force of a strip, ``(n+1,)`` (uniform along the strip)."""
+        el = self._strip_elems(strip)
+        return self.axial_force[:, el[-1]]
+
+    def _strip_elems(self, strip):
+        el = np.nonzero(self.model.elem_strip == strip)[0]
+        if el.size == 0:
+            raise KeyError(f"unknown strip id {strip}")
+        return el
+
+    @property
+    def peel_angle(self):
+        """Angle between each peeling strip and its peel direction, degrees:
+        ``arccos(n_p . n)`` with ``n`` from the front to the junction reversed
+        (0 deg: lying on the substrate, pulled along itself; 90 deg:
+        perpendicular), ``(n+1, npeel)``."""
+        m = self.model
+        x = self.positions
+        d = x[:, :, m.front_node] - x[:, :, m.t[0, m.peel_elem]]
+        n = d / np.linalg.norm(d, axis=1, keepdims=True)
+        c = np.einsum('kij,ij->kj', n, m.n_p)
+        return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+    # -- energies -----------------------------------------------------------
+    def energy(self):
+        """Energy bookkeeping per increment (dict of ``(n+1,)`` arrays).
+
+        ``stored`` = sum 1/2 E eps_e^2 A l* (the consistent form's energy),
+        ``stored_paper`` = sum 1/2 E eps_e^2 A l (eq. 14's psi),
+        ``adhesion`` = sum J b l_p, ``external`` = trapezoidal work of the
+        prescribed-node forces, ``balance`` = external - stored - adhesion.
+        """
+        m = self.model
+        lam = self.elastic_stretch
+        lp = self.peel_length
+        lp_elem = np.zeros((lam.shape[0], m.nelems))
+        lp_elem[:, m.peel_elem] = lp
+        l_star = m.l0 + lp_elem
+        dens = 0.5 * m.E * m.A * np.log(lam) ** 2
+        stored = np.sum(dens * l_star, axis=1)
+        stored_paper = np.sum(dens * l_star * lam, axis=1)
+        adhesion = lp @ (m.J * m.b)
+        Rp, xp = np.array(self._Rp), np.array(self._xp)
+        work = np.concatenate(([0.0], np.cumsum(
+            0.5 * np.sum((Rp[1:] + Rp[:-1]) * (xp[1:] - xp[:-1]), axis=(1, 2)))))
+        return dict(stored=stored, stored_paper=stored_paper, adhesion=adhesion,
+                    external=work, balance=work - stored - adhesion)
+
+    def __repr__(self):
+        return (f"<Result {self.status}: {self.n_increments} increments, "
+                f"{self.model.nelems} elements, {self.model.npeel} peeling strips"
+                + (f"; {self.message}" if self.message else "") + ">")

@@ -1,0 +1,267 @@
+"""Global solution procedure (Table 1): displacement-controlled increments,
+Newton on the free DOFs, staggered with the peel-front return map.
+
+Within an iteration the junction positions are frozen while the return map
+(eqs. 17-22) finds the peel lengths from the last converged ``l_p_n``; then
+the peel fronts are frozen while the consistent tangent (eqs. 23-26) gives the
+Newton correction.  An increment that fails to converge is cut in half and
+retried (``max_cutbacks`` levels deep).
+"""
+from dataclasses import dataclass
+
+import numpy as np
+
+from .assembly import Pattern
+from .element import (internal_forces, member_state, peel_tangent_correction,
+                      tangent_blocks)
+from .errors import SceneError, SolveError
+from .linsolve import solve_linear
+from .peel import criterion, return_map
+
+
+@dataclass
+class State:
+    """Everything that defines a configuration: the one place state lives."""
+    t: float                 # load-path parameter
+    x: np.ndarray            # (3, nnodes) current positions (fronts included)
+    l_p: np.ndarray          # (npeel,) peel lengths
+
+
+@dataclass
+class Evaluation:
+    """Derived quantities of a state (forces, stretches, criterion)."""
+    l_p: np.ndarray
+    active: np.ndarray       # peeling in this step (trial phi > 0)
+    phi: np.ndarray          # phi at the returned l_p
+    ms: dict                 # member_state of every element
+    R: np.ndarray            # (3, nnodes) internal force = applied force
+
+
+class Problem:
+    """Precomputed data for solving one model (pattern, EA, J b, ...)."""
+
+    def __init__(self, model, formulation="paper", tension_only="stop",
+                 regularization=1e-8):
+        if tension_only not in ("stop", "slack"):
+            raise ValueError("tension_only must be 'stop' or 'slack'")
+        self.model = m = model
+        self.formulation = formulation
+        self.phi_fn = criterion(formulation)
+        self.slack = tension_only == "slack"
+        self.EA = m.E * m.A
+        self.EA_p = self.EA[m.peel_elem]
+        self.Jb = m.J * m.b
+        self.l0_p = m.l0[m.peel_elem]
+        self.start_p = m.t[0, m.peel_elem]
+        self.N_floor = regularization * self.EA
+        self.free = m.free_dofs
+        self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
+        self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
+        self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
+
+    def evaluate(self, x, l_p_n):
+        """Return map at fixed junctions, then forces (fronts moved in ``x``)."""
+        m = self.model
+        x_s = x[:, self.start_p]
+        l_p, active, _, _ = return_map(x_s, m.X_e, m.n_p, self.l0_p, l_p_n,
+                                       self.EA_p, self.Jb, self.phi_fn)
+        x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
+        lp_elem = np.zeros(m.nelems)
+        lp_elem[m.peel_elem] = l_p
+        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, self.slack)
+        lam = ms["lam_e"][m.peel_elem]
+        c = np.einsum('ij,ij->j', m.n_p, ms["n"][:, m.peel_elem])
+        phi = self.phi_fn(lam, c, self.EA_p, self.Jb)[0]
+        R = internal_forces(ms, m.t, m.nnodes)
+        return Evaluation(l_p, active, phi, ms, R)
+
+    def residual(self, ev):
+        return ev.R[self.free_comp, self.free_node]
+
+    def tangent(self, x, ev):
+        m = self.model
+        k = tangent_blocks(ev.ms, self.N_floor)
+        corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
+                                       ev.l_p, self.EA_p, self.Jb, self.phi_fn,
+                                       ev.active, self.slack)
+        return self.pattern.matrix(k, corr, m.peel_elem)
+
+    def place_prescribed(self, x, tau):
+        m = self.model
+        x[self.presc_comp, self.presc_node] = (m.X[self.presc_comp, self.presc_node]
+                                               + m.prescribed_values(tau))
+
+
+def _dof_comp_node(dof, dofs):
+    """Component and node of each DOF in ``dofs`` (inverse of ``dof``)."""
+    lookup = np.empty((dof.size, 2), dtype=np.int64)
+    cc, nn = np.indices(dof.shape)
+    lookup[dof.ravel()] = np.column_stack((cc.ravel(), nn.ravel()))
+    return lookup[dofs, 0], lookup[dofs, 1]
+
+
+@dataclass
+class NewtonStats:
+    iterations: int
+    residuals: list
+
+
+def newton(problem, state, tau, tol, max_iter, max_step):
+    """Solve the increment ending at path parameter ``tau`` from ``state``.
+
+    Returns the new state, its evaluation and the Newton statistics, or
+    raises :class:`SolveError` (status "diverged", "singular", "nan").
+    """
+    x = state.x.copy()
+    problem.place_prescribed(x, tau)
+    ev = problem.evaluate(x, state.l_p)
+    residuals = []
+    if problem.pattern is None:              # every junction prescribed
+        residuals.append(0.0)
+        return State(tau, x, ev.l_p), ev, NewtonStats(0, residuals)
+    r = problem.residual(ev)
+    res = float(np.linalg.norm(r))
+    residuals.append(res)
+    it = 0
+    while not res <= tol:
+        if not np.isfinite(res):
+            raise SolveError("non-finite residual", status="nan")
+        if it >= max_iter:
+            raise SolveError(f"Newton did not converge in {max_iter} iterations "
+                             f"(residual {res:.3e} > tol {tol:g})", status="diverged")
+        K = problem.tangent(x, ev)
+        try:
+            du = solve_linear(K, -r)
+        except SolveError as exc:
+            raise SolveError(f"{exc} near {_weakest(problem, K)}", status="singular") from None
+        big = np.max(np.abs(du))
+        if big > max_step:
+            du *= max_step / big
+        # backtracking: accept the first step that lowers the residual norm
+        best = None
+        for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
+            xt = x.copy()
+            xt[problem.free_comp, problem.free_node] += alpha * du
+            evt = problem.evaluate(xt, state.l_p)
+            rt = problem.residual(evt)
+            rest = float(np.linalg.norm(rt))
+            if np.isfinite(rest) and (best is None or rest < best[0]):
+                best = (rest, xt, evt, rt)
+            if np.isfinite(rest) and rest < res:
+                break
+        if best is None:
+            raise SolveError("non-finite residual after every line-search step",
+                             status="nan")
+        res, x, ev, r = best
+        residuals.append(res)
+        it += 1
+    return State(tau, x, ev.l_p), ev, NewtonStats(it, residuals)
+
+
+def _weakest(problem, K):
+    """The free node whose DOF has the smallest tangent diagonal."""
+    d = np.abs(K.diagonal())
+    i = int(np.argmin(d))
+    return problem.model.describe_dof(problem.free[i])
+
+
+def _compressed(problem, ev):
+    """Index of the most compressed element, or None (tension only)."""
+    lam = ev.ms["lam_e"]
+    el = int(np.argmin(lam))
+    if lam[el] < 1.0 - 1e-10:
+        return el
+    return None
+
+
+def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
+          max_cutbacks=8, tension_only="stop", regularization=1e-8,
+          max_step=None, store="full", callback=None):
+    """Solve the displacement-controlled peeling problem of ``scene``.
+
+    Parameters
+    ----------
+    scene
+        A :class:`~skfem_peel.Scene` (or an already compiled model).
+    increments
+        Number of equal increments of the load-path parameter from 0 to its
+        end (1 for a straight ramp).
+    formulation
+        "paper" (eq. 15, default: what the paper computes) or "consistent"
+        (the energy-consistent criterion of the notes).
+    tol
+        Newton tolerance on the Euclidean norm of the free-DOF residual (the
+        paper uses 1e-8).
+    max_iter, max_cutbacks
+        Newton iterations per attempt; how many times an increment may be
+        halved when Newton fails.
+    tension_only
+        "stop": a member that ends an increment in compression stops the run
+        with status "slack"; "slack": it carries no force and the run goes on.
+    regularization
+        Floor of the geometric stiffness, as a fraction of ``E A``, used only
+        in the tangent (unloaded members at the flat start); the residual is
+        exact, so converged states do not depend on it.
+    store
+        "full" keeps positions and member fields of every increment;
+        "history" keeps only prescribed-node data, peel lengths and statistics.
+    callback
+        ``callback(increment, state, evaluation, stats)`` after every increment.
+
+    Returns
+    -------
+    Result
+        Everything computed, also when the run stops early: ``status`` is
+        "completed" or says why it stopped (with ``message``).
+    """
+    from .result import Result
+
+    model = scene.compile() if hasattr(scene, "compile") else scene
+    n_inc = _positive_int(increments, "increments")
+    problem = Problem(model, formulation, tension_only, regularization)
+    if max_step is None:
+        max_step = float(np.max(model.l0))
+    state = State(0.0, model.X.copy(), np.zeros(model.npeel))
+    ev0 = problem.evaluate(state.x, state.l_p)
+    result = Result(model, problem, store)
+    result._append(state, ev0, NewtonStats(0, [0.0]), 0)
+    taus = np.linspace(0.0, model.t_end, n_inc + 1)
+    for n in range(1, n_inc + 1):
+        try:
+            state, ev, stats, cuts = _advance(problem, state, taus[n], tol,
+                                              max_iter, max_step, max_cutbacks)
+        except SolveError as exc:
+            result._stop(exc.status, f"increment {n} (t = {taus[n]:.6g}): {exc}", n)
+            break
+        el = None if problem.slack else _compressed(problem, ev)
+        if el is not None:
+            result._stop("slack", f"increment {n} (t = {taus[n]:.6g}): "
+                         f"{model.describe_elem(el)} went into compression "
+                         f"(lambda_e = {ev.ms['lam_e'][el]:.6g}); tension-only members "
+                         "cannot carry it (use tension_only='slack')", n)
+            break
+        result._append(state, ev, stats, cuts)
+        if callback is not None:
+            callback(n, state, ev, stats)
+    return result
+
+
+def _advance(problem, state, tau, tol, max_iter, max_step, depth):
+    """Reach ``tau`` from ``state``, halving the step on failure."""
+    try:
+        s, ev, st = newton(problem, state, tau, tol, max_iter, max_step)
+        return s, ev, st, 0
+    except SolveError as exc:
+        if depth <= 0:
+            raise
+        mid = 0.5 * (state.t + tau)
+        s1, _, st1, c1 = _advance(problem, state, mid, tol, max_iter, max_step, depth - 1)
+        s2, ev2, st2, c2 = _advance(problem, s1, tau, tol, max_iter, max_step, depth - 1)
+        return s2, ev2, NewtonStats(st1.iterations + st2.iterations,
+                                    st1.residuals + st2.residuals), 1 + c1 + c2
+
+
+def _positive_int(v, what):
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)) or v < 1:
+        raise SceneError(f"{what} must be a positive integer, got {v!r}")
+    return int(v)
