@@ -102,10 +102,11 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, phi_fn, rtol=1e-15,
         with np.errstate(divide='ignore', invalid='ignore'):
             xn = x[todo] - phi / g                   # eq. 22
         l_scale = L0[todo] + x[todo]
-        bad = ~np.isfinite(xn) | (xn <= lo[todo]) | (xn >= hi[todo]) | (g >= 0)
+        bad = ~np.isfinite(xn) | (xn < lo[todo]) | (xn > hi[todo]) | (g >= 0)
         fallback = np.where(np.isfinite(hi[todo]), 0.5 * (lo[todo] + hi[todo]),
                             lo[todo] + np.maximum(2.0 * (x[todo] - lo[todo]), 0.1 * l_scale))
         xn = np.where(bad, fallback, xn)
+        xn = np.where(phi == 0, x[todo], xn)         # exact root: keep it
         step = np.abs(xn - x[todo])
         x[todo] = xn
         done = (step <= rtol * l_scale) | (phi == 0) | (

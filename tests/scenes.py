@@ -1,0 +1,44 @@
+"""Small scenes shared by the tests."""
+import numpy as np
+
+import skfem_peel as sp
+
+E, J, A, B = 3.0, 0.01, 1.0, 1.0
+
+
+def double_peel(case, segments=1, increments=100, formulation="paper"):
+    """Table 2 (top): V of two arms of length 10 peeled by Delta = 50 (Case III:
+    50 sqrt 2 at 45 deg).  Returns (scene, apex node, expected arm data)."""
+    theta, alpha, delta = {"I": (90, 90, 50.0), "II": (0, 90, 50.0),
+                           "III": (60, 45, 50.0 * np.sqrt(2))}[case]
+    th, al = np.radians(theta), np.radians(alpha)
+    scene = sp.Scene()
+    apex = scene.add_node([0.0, 0.0, 10 * np.sin(th)], name="apex")
+    arms = []
+    for side in (-1.0, 1.0):
+        front = np.array([side * 10 * np.cos(th), 0.0, 0.0])
+        if abs(front[0]) < 1e-12:
+            front[0] = 0.0
+        n_p = np.array([side, 0.0, 0.0])
+        scene.add_peeling_strip(apex, front=front, n_p=n_p, E=E, A=A, b=B, J=J,
+                                segments=segments)
+        arms.append((front, n_p))
+    U = delta * np.array([np.cos(al), 0.0, np.sin(al)])
+    U[np.abs(U) < 1e-12] = 0.0
+    scene.prescribe(apex, U)
+    return scene, apex, arms, U
+
+
+def stalk_network(segments=1, n_arms=3, pull=(10.0, 5.0, 40.0), stalk_E=30.0):
+    """A stalk from a loaded point to a free junction carrying peeling arms."""
+    scene = sp.Scene()
+    top = scene.add_node([2.0, 1.0, 20.0], name="top")
+    j = scene.add_node([0.0, 0.0, 5.0], name="junction")
+    scene.add_strip(top, j, E=stalk_E, A=1.0, segments=segments, name="stalk")
+    for k in range(n_arms):
+        ang = 2.1 * k
+        d = np.array([np.cos(ang), np.sin(ang), 0.0])
+        scene.add_peeling_strip(j, front=3.0 * d, n_p=d, E=E, A=A, b=B, J=J,
+                                segments=segments, name=f"arm{k}")
+    scene.prescribe(top, list(pull))
+    return scene, top, j
