@@ -121,3 +121,26 @@ class MeshLine3D(MeshLine1):
     def __mul__(self, other):
         raise NotImplementedError("tensor products of embedded line meshes "
                                   "are not defined")
+
+    @classmethod
+    def load(cls, filename, **kwargs):
+        """Read the points and 'line' cells of any file meshio can read."""
+        import meshio
+
+        m = meshio.read(filename, **kwargs)
+        lines = [c.data for c in m.cells if c.type == "line"]
+        if not lines:
+            raise ValueError(f"{filename}: no 'line' cells to build a MeshLine3D")
+        pts = np.zeros((3, m.points.shape[0]))
+        pts[:m.points.shape[1]] = m.points.T
+        return cls(pts, np.vstack(lines).T)
+
+
+def _register_with_skfem_io():
+    """Let ``Mesh.save`` (skfem.io.meshio) write MeshLine3D as meshio 'line'."""
+    from skfem.io import meshio as skfem_meshio
+
+    skfem_meshio.TYPE_MESH_MAPPING.setdefault(MeshLine3D, "line")
+
+
+_register_with_skfem_io()

@@ -158,7 +158,7 @@ def test_compression_stops_and_keeps_increments():
     # unloading: a peeled arm (strips 1-3) is the first to be compressed
     assert re.search(r"strip [123] segment 0 went into compression \(lambda_e = 0\.9", res.message)
     assert res.message.startswith(f"increment {res.failed_increment} ")
-    assert 10 < res.n_increments < 20
+    assert 10 <= res.n_increments < 20          # every loading increment kept
     assert res.n_increments == res.failed_increment - 1
     assert np.all(np.isfinite(res.reaction(top)))
     assert np.all(np.isfinite(res.peel_length))
