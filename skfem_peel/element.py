@@ -20,9 +20,11 @@ from .peel import front_kinematics
 EYE = np.eye(3)[:, :, None]
 
 
-def member_state(x, t, l0, EA, l_p_elem, slack=False):
+def member_state(x, t, l0, EA, l_p_elem, slack=False, dead=None):
     """Length, direction, stretches and axial force of every element.
 
+    ``dead`` (bool mask or None) marks elements that carry nothing (detached
+    strips): their force and stiffness are zero and ``lambda_e`` reads 1.
     Returns a dict with ``l, n, l_star, lam_e, N, dN_dl`` (arrays over
     elements, ``n`` shaped ``(3, nelems)``).
     """
@@ -38,6 +40,10 @@ def member_state(x, t, l0, EA, l_p_elem, slack=False):
         loose = lam_e < 1.0
         N = np.where(loose, 0.0, N)
         dN_dl = np.where(loose, 0.0, dN_dl)
+    if dead is not None:
+        N = np.where(dead, 0.0, N)
+        dN_dl = np.where(dead, 0.0, dN_dl)
+        lam_e = np.where(dead, 1.0, lam_e)
     return dict(l=l, n=n, l_star=l_star, lam_e=lam_e, N=N, dN_dl=dN_dl)
 
 
@@ -65,14 +71,15 @@ def tangent_blocks(ms, N_floor):
     return ms["dN_dl"] * nn + geo * (EYE - nn)
 
 
-def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, phi_fn, active,
+def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
                             slack=False):
     """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
 
     With the front moving, ``l_p`` depends on the junction position through
     ``phi(x_s, l_p) = 0``:  ``dl_p/dx_s = -(dphi/dx_s) / g`` (eq. 26), and the
     junction stiffness gains ``(dr/dl_p) (dl_p/dx_s)^T`` with ``r = -N n``.
-    Zero for members that do not peel in this iterate.
+    Zero for members that do not peel in this iterate.  ``Jb``, ``dJb``:
+    ``J b`` at the front and its slope in ``l_p`` (patterned substrates).
     """
     m = active.shape[0]
     out = np.zeros((3, 3, m))
@@ -90,10 +97,11 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, phi_fn, active,
         dN_dlam = np.where(lam_e < 1.0, 0.0, dN_dlam)
         N = np.where(lam_e < 1.0, 0.0, N)
     _, f_lam, f_c = phi_fn(lam_e, c, ea, Jb[idx])
+    dJ = dJb[idx]
     q = n_p[sl] - c * n                            # (I - n n^T) n_p
     dr_dlp = -dN_dlam * (c - lam_e) / l_star * n - N / l * q
     dphi_dx = -f_lam / l_star * n - f_c / l * q
-    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l
+    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJ
     dlp_dx = -dphi_dx / g                          # eq. 26
     out[:, :, idx] = dr_dlp[:, None, :] * dlp_dx[None, :, :]
     return out

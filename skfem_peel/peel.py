@@ -55,37 +55,47 @@ def criterion(formulation):
                          f"{sorted(CRITERIA)}") from None
 
 
-def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, phi_fn):
-    """``phi(l_p)`` at fixed junction and ``g = dphi/dl_p`` (eq. 21-22)."""
+def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
+    """``phi(l_p)`` at fixed junction and ``g = dphi/dl_p`` (eq. 21-22).
+
+    ``Jb`` and ``dJb`` are ``J b`` at the current front and its slope in
+    ``l_p`` (zero for a uniform substrate).
+    """
     l, n, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p)
     phi, f_lam, f_c = phi_fn(lam_e, c, EA, Jb)
     # d lambda_e / d l_p = (c - lambda_e) / l*,  d c / d l_p = (1 - c^2) / l
-    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l
+    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJb
     return phi, g
 
 
-def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, phi_fn, rtol=1e-15,
-               maxiter=100):
+def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
+               rtol=1e-15, maxiter=200):
     """Peel lengths for junctions at ``x_s`` (eqs. 17-22), all members at once.
 
-    Elastic predictor ``l_p = l_p_n``; where the trial ``phi > 0`` the
-    consistency condition ``phi(l_p) = 0`` is solved for ``l_p > l_p_n`` by a
-    Newton iteration (eq. 22) safeguarded by bisection on a bracket, so
-    ``l_p`` never decreases (eq. 16).  Only members with trial ``phi > 0`` are
-    iterated.
+    ``members`` are the indices (into the adhesion data) of the members in the
+    columns of ``x_s`` etc.  Elastic predictor ``l_p = l_p_n``; where the trial
+    ``phi > 0`` the consistency condition ``phi(l_p) = 0`` is solved for
+    ``l_p > l_p_n`` by a Newton iteration (eq. 22) safeguarded by bisection on
+    a bracket, so ``l_p`` never decreases (eq. 16).  Only members with trial
+    ``phi > 0`` are iterated.  On a patterned substrate a front that reaches
+    a jump to stronger adhesion stays pinned there (``phi`` has no root, it
+    changes sign across the jump).
 
-    Returns ``l_p``, the boolean ``active`` mask (trial ``phi > 0``), the trial
-    ``phi`` and the number of local iterations.
+    Returns ``l_p``, ``active`` (trial ``phi > 0``), ``moving`` (active and
+    not pinned: ``l_p`` follows the junction smoothly, eq. 26 applies) and the
+    trial ``phi``.
     """
-    phi_trial, _ = phi_and_slope(x_s, X_e, n_p, l0, l_p_n, EA, Jb, phi_fn)
+    Jb_n, dJb_n = adhesion.Jb(members, l_p_n)
+    phi_trial, _ = phi_and_slope(x_s, X_e, n_p, l0, l_p_n, EA, Jb_n, dJb_n, phi_fn)
     l_p = l_p_n.copy()
     active = phi_trial > 0
+    moving = active.copy()
     idx = np.nonzero(active)[0]
     if idx.size == 0:
-        return l_p, active, phi_trial, 0
+        return l_p, active, moving, phi_trial
     sl = (slice(None), idx)
     xs, Xe, npp = x_s[sl], X_e[sl], n_p[sl]
-    L0, ea, jb = l0[idx], EA[idx], Jb[idx]
+    L0, ea, mem = l0[idx], EA[idx], members[idx]
     lo = l_p_n[idx].copy()                     # phi(lo) > 0
     hi = np.full(idx.size, np.inf)             # phi(hi) <= 0 once found
     x = lo.copy()
@@ -94,8 +104,9 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, phi_fn, rtol=1e-15,
     while todo.size and it < maxiter:
         it += 1
         s = (slice(None), todo)
+        Jb, dJb = adhesion.Jb(mem[todo], x[todo])
         phi, g = phi_and_slope(xs[s], Xe[s], npp[s], L0[todo], x[todo],
-                               ea[todo], jb[todo], phi_fn)
+                               ea[todo], Jb, dJb, phi_fn)
         pos = phi > 0
         lo[todo] = np.where(pos, x[todo], lo[todo])
         hi[todo] = np.where(pos, hi[todo], x[todo])
@@ -112,5 +123,14 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, phi_fn, rtol=1e-15,
         done = (step <= rtol * l_scale) | (phi == 0) | (
             np.isfinite(hi[todo]) & (hi[todo] - lo[todo] <= rtol * l_scale))
         todo = todo[~done]
+    if adhesion.any_profile:
+        # a bracket that shrank onto a jump of J: pin the front at the jump
+        Jb, dJb = adhesion.Jb(mem, x)
+        phi, _ = phi_and_slope(xs, Xe, npp, L0, x, ea, Jb, dJb, phi_fn)
+        pinned = np.abs(phi) > 1e-9 * np.maximum(adhesion.Jb(mem, x)[0], 1e-300)
+        if np.any(pinned):
+            snap = adhesion.snap(mem, lo, hi)
+            x = np.where(pinned, np.where(np.isfinite(snap), snap, hi), x)
+            moving[idx[pinned]] = False
     l_p[idx] = x
-    return l_p, active, phi_trial, it
+    return l_p, active, moving, phi_trial

@@ -1,6 +1,10 @@
 """Results of a solve: histories over the stored increments (0 = undeformed)."""
 import numpy as np
 
+#: Names of the codes in :attr:`Result.element_state`.
+STATE_NAMES = ("elastic", "peeling", "slack", "detached")
+ELASTIC, PEELING, SLACK, DETACHED = range(4)
+
 
 class Result:
     """Increment-by-increment history of a solve.
@@ -24,10 +28,15 @@ class Result:
         self._x, self._R, self._N, self._lam = [], [], [], []
         self._xp, self._Rp = [], []
         self.newton_iterations, self.residuals, self.cutbacks = [], [], []
+        self._detached, self.events, self.mechanisms = [], [], []
+        self._adhesion = model.adhesion
 
     # -- filled by the solver ------------------------------------------------
-    def _append(self, state, ev, stats, cuts):
+    def _append(self, state, ev, stats, cuts, mechanism_nodes):
         self._t.append(state.t)
+        self._detached.append(state.detached.copy())
+        self.events.extend(stats.events)
+        self.mechanisms.append(mechanism_nodes)
         self._lp.append(state.l_p.copy())
         self._phi.append(ev.phi.copy())
         self._active.append(ev.active.copy())
@@ -99,6 +108,37 @@ class Result:
         return np.array(self._lam)
 
     @property
+    def element_state(self):
+        """State code of every element, ``(n+1, nelems)`` int8, names in
+        :data:`STATE_NAMES`: elastic, peeling (its front advanced in that
+        increment), slack (``lambda_e < 1``, carries nothing), detached."""
+        m = self.model
+        lam = self.elastic_stretch
+        st = np.zeros(lam.shape, dtype=np.int8)
+        st[lam < 1.0 - 1e-12] = SLACK
+        lp = self.peel_length
+        adv = np.zeros_like(lp, dtype=bool)
+        adv[1:] = lp[1:] > lp[:-1]
+        rows, cols = np.nonzero(adv)
+        st[rows, m.peel_elem[cols]] = PEELING
+        det = self.detached
+        rows, cols = np.nonzero(det)
+        st[rows, m.peel_elem[cols]] = DETACHED
+        return st
+
+    @property
+    def detached(self):
+        """Whether each peeling strip has come off completely, ``(n+1, npeel)``."""
+        return np.array(self._detached).reshape(len(self._t), self.model.npeel)
+
+    @property
+    def detachments(self):
+        """Detachment events: dicts with ``strip``, ``t`` (path parameter where
+        ``l_p`` reached the bonded length), ``displacement`` (of the first
+        prescribed node there) and ``increment``."""
+        return [e for e in self.events if e["kind"] == "detached"]
+
+    @property
     def cauchy_stress(self):
         """``sigma = tau / lambda_e = N / A`` of every element."""
         return self.axial_force / self.model.A
@@ -161,7 +201,8 @@ class Result:
 
         ``stored`` = sum 1/2 E eps_e^2 A l* (the consistent form's energy),
         ``stored_paper`` = sum 1/2 E eps_e^2 A l (eq. 14's psi),
-        ``adhesion`` = sum J b l_p, ``external`` = trapezoidal work of the
+        ``adhesion`` = sum b int_0^l_p J ds (``J b l_p`` on a uniform
+        substrate), ``external`` = trapezoidal work of the
         prescribed-node forces, ``balance`` = external - stored - adhesion.
         """
         m = self.model
@@ -173,7 +214,7 @@ class Result:
         dens = 0.5 * m.E * m.A * np.log(lam) ** 2
         stored = np.sum(dens * l_star, axis=1)
         stored_paper = np.sum(dens * l_star * lam, axis=1)
-        adhesion = lp @ (m.J * m.b)
+        adhesion = np.sum(self._adhesion.energy(lp), axis=1)
         Rp, xp = np.array(self._Rp), np.array(self._xp)
         work = np.concatenate(([0.0], np.cumsum(
             0.5 * np.sum((Rp[1:] + Rp[:-1]) * (xp[1:] - xp[:-1]), axis=(1, 2)))))

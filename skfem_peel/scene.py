@@ -80,7 +80,8 @@ class Strip:
     front: Optional[np.ndarray] = None
     n_p: Optional[np.ndarray] = None
     b: float = 0.0
-    J: float = 0.0
+    J: object = 0.0              # float, or adhesion.Profile
+    bonded_length: float = np.inf
 
     @property
     def peeling(self):
@@ -110,7 +111,9 @@ class Model:
     X_e: np.ndarray              # (3, npeel) reference front positions (eq. 1)
     n_p: np.ndarray              # (3, npeel) unit peeling directions
     b: np.ndarray                # (npeel,) strip widths
-    J: np.ndarray                # (npeel,) adhesion energies (J = 2 gamma)
+    J: np.ndarray                # (npeel,) adhesion energy at the start (J = 2 gamma)
+    adhesion: object             # adhesion.Adhesion: J b along the peel path
+    bonded: np.ndarray           # (npeel,) bonded lengths (inf: never detaches)
     dof: np.ndarray              # (3, nnodes) DOF numbers (scikit-fem's nodal_dofs)
     presc_dofs: np.ndarray       # prescribed DOFs
     presc_u: np.ndarray          # their total displacement amplitude
@@ -240,14 +243,18 @@ class Scene:
         return sid
 
     def add_peeling_strip(self, node, front, n_p, E, A, b, J, segments=1,
-                          name=None):
+                          name=None, bonded_length=None):
         """Add a strip from junction ``node`` to a peel front on the substrate.
 
         ``front`` is the reference position of the peel front ``X_e``; ``n_p``
         the in-plane direction in which the front moves as the strip peels
         (eq. 1).  A non-unit ``n_p`` is normalized; a zero one is refused.
-        ``J`` is the adhesion energy per unit area (``J = 2 gamma``), ``b`` the
-        strip width.
+        ``J`` is the adhesion energy per unit area (``J = 2 gamma``): a number,
+        or a patterned substrate given as a list of ``(s, J)`` pairs (or an
+        :class:`~skfem_peel.adhesion.Profile`) over the distance ``s`` the
+        front has travelled.  ``b`` is the strip width.  ``bonded_length``
+        (default: unlimited) is how far the strip is bonded beyond its front:
+        when ``l_p`` reaches it the strip detaches and carries nothing.
         """
         sid = len(self.strips)
         what = f"strip {sid}" + (f" '{name}'" if name else "")
@@ -267,12 +274,21 @@ class Scene:
                              f"substrate (n_p . normal = {np.dot(n_p, self.substrate_normal):.3g})")
         if np.linalg.norm(X_e - self.nodes[node]) <= self.tol * scale:
             raise SceneError(f"{what}: zero length (node {node} sits on its front)")
+        from .adhesion import Profile
+
+        if isinstance(J, Profile):
+            Jv = J
+        elif np.ndim(J) == 0 or isinstance(J, str):
+            Jv = _scalar(J, f"{what}: J", allow_zero=True)
+        else:
+            Jv = Profile(J, f"{what}: J")
+        Lb = np.inf if bonded_length is None else _scalar(bonded_length,
+                                                           f"{what}: bonded_length")
         self.strips.append(Strip(node, None, _scalar(E, f"{what}: E"),
                                  _scalar(A, f"{what}: A"),
                                  self._segments(segments, what),
                                  "" if name is None else str(name), X_e, n_p,
-                                 _scalar(b, f"{what}: b"),
-                                 _scalar(J, f"{what}: J", allow_zero=True)))
+                                 _scalar(b, f"{what}: b"), Jv, Lb))
         return sid
 
     def prescribe(self, node, u, history=None):
@@ -322,6 +338,7 @@ class Scene:
         """Validate and flatten the scene into a :class:`Model`."""
         from skfem import Basis, ElementLineP1, ElementVector
 
+        from .adhesion import Adhesion
         from .mesh import MeshLine3D
 
         if not self.nodes:
@@ -347,7 +364,7 @@ class Scene:
         next_node = nu + npeel
         starts, ends, l0s, Es, As, est, eseg = [], [], [], [], [], [], []
         peel_elem, peel_strip, front_node = [], [], []
-        X_e, n_p, bs, Js = [], [], [], []
+        X_e, n_p, bs, Js, Lbs = [], [], [], [], []
         ip = 0
         for sid, s in enumerate(self.strips):
             Xa = self.nodes[s.start]
@@ -381,6 +398,7 @@ class Scene:
                 n_p.append(s.n_p)
                 bs.append(s.b)
                 Js.append(s.J)
+                Lbs.append(s.bonded_length)
                 ip += 1
         X = np.hstack(points)
         t = np.vstack((np.concatenate(starts), np.concatenate(ends))).astype(np.int64)
@@ -418,7 +436,10 @@ class Scene:
             front_node=np.array(front_node, dtype=np.int64),
             X_e=np.array(X_e).T.reshape(3, npeel),
             n_p=np.array(n_p).T.reshape(3, npeel),
-            b=np.array(bs, dtype=float), J=np.array(Js, dtype=float),
+            b=np.array(bs, dtype=float),
+            J=np.array([j if np.ndim(j) == 0 and not hasattr(j, "J") else j.J[0]
+                        for j in Js], dtype=float),
+            adhesion=Adhesion(Js, bs), bonded=np.array(Lbs, dtype=float),
             dof=dof, presc_dofs=pd[order], presc_u=np.array(pu)[order],
             presc_hist=hists, presc_hist_id=np.array(ph_id)[order],
             free_dofs=free, n_user_nodes=nu, t_end=float(t_end),

@@ -5,9 +5,11 @@ Within an iteration the junction positions are frozen while the return map
 (eqs. 17-22) finds the peel lengths from the last converged ``l_p_n``; then
 the peel fronts are frozen while the consistent tangent (eqs. 23-26) gives the
 Newton correction.  An increment that fails to converge is cut in half and
-retried (``max_cutbacks`` levels deep).
+retried (``max_cutbacks`` levels deep).  A strip whose peel length reaches its
+bonded length detaches; the path parameter at which that happens is located
+inside the increment (an event, as in ODE integrators).
 """
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -25,20 +27,32 @@ class State:
     t: float                 # load-path parameter
     x: np.ndarray            # (3, nnodes) current positions (fronts included)
     l_p: np.ndarray          # (npeel,) peel lengths
+    detached: np.ndarray     # (npeel,) strips that have come off completely
+
+    def copy(self):
+        return State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy())
 
 
 @dataclass
 class Evaluation:
     """Derived quantities of a state (forces, stretches, criterion)."""
     l_p: np.ndarray
-    active: np.ndarray       # peeling in this step (trial phi > 0)
-    phi: np.ndarray          # phi at the returned l_p
+    active: np.ndarray       # trial phi > 0 in this step
+    moving: np.ndarray       # active and not pinned: eq. 26 applies
+    phi: np.ndarray          # phi at the returned l_p (0 for detached strips)
     ms: dict                 # member_state of every element
     R: np.ndarray            # (3, nnodes) internal force = applied force
 
 
+@dataclass
+class NewtonStats:
+    iterations: int
+    residuals: list
+    events: list = field(default_factory=list)
+
+
 class Problem:
-    """Precomputed data for solving one model (pattern, EA, J b, ...)."""
+    """Precomputed data for solving one model (pattern, EA, adhesion, ...)."""
 
     def __init__(self, model, formulation="paper", tension_only="stop",
                  regularization=1e-8):
@@ -50,30 +64,45 @@ class Problem:
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
         self.EA_p = self.EA[m.peel_elem]
-        self.Jb = m.J * m.b
         self.l0_p = m.l0[m.peel_elem]
         self.start_p = m.t[0, m.peel_elem]
+        self.all_p = np.arange(m.npeel)
         self.N_floor = regularization * self.EA
         self.free = m.free_dofs
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
+        self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
 
-    def evaluate(self, x, l_p_n):
+    def evaluate(self, x, l_p_n, detached):
         """Return map at fixed junctions, then forces (fronts moved in ``x``)."""
         m = self.model
-        x_s = x[:, self.start_p]
-        l_p, active, _, _ = return_map(x_s, m.X_e, m.n_p, self.l0_p, l_p_n,
-                                       self.EA_p, self.Jb, self.phi_fn)
+        npeel = m.npeel
+        l_p = l_p_n.copy()
+        active = np.zeros(npeel, bool)
+        moving = np.zeros(npeel, bool)
+        att = self.all_p if not detached.any() else np.nonzero(~detached)[0]
+        if att.size:
+            full = att.size == npeel
+            sel = (lambda a: a) if full else (lambda a: a[..., att])
+            lp_a, act_a, mov_a, _ = return_map(
+                x[:, sel(self.start_p)], sel(m.X_e), sel(m.n_p), sel(self.l0_p),
+                sel(l_p_n), sel(self.EA_p), m.adhesion, att, self.phi_fn)
+            l_p[att], active[att], moving[att] = lp_a, act_a, mov_a
         x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
         lp_elem = np.zeros(m.nelems)
         lp_elem[m.peel_elem] = l_p
-        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, self.slack)
+        dead = None
+        if detached.any():
+            dead = np.zeros(m.nelems, bool)
+            dead[m.peel_elem[detached]] = True
+        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, self.slack, dead)
         lam = ms["lam_e"][m.peel_elem]
         c = np.einsum('ij,ij->j', m.n_p, ms["n"][:, m.peel_elem])
-        phi = self.phi_fn(lam, c, self.EA_p, self.Jb)[0]
+        Jb, _ = m.adhesion.Jb(self.all_p, l_p)
+        phi = np.where(detached, 0.0, self.phi_fn(lam, c, self.EA_p, Jb)[0])
         R = internal_forces(ms, m.t, m.nnodes)
-        return Evaluation(l_p, active, phi, ms, R)
+        return Evaluation(l_p, active, moving, phi, ms, R)
 
     def residual(self, ev):
         return ev.R[self.free_comp, self.free_node]
@@ -81,15 +110,32 @@ class Problem:
     def tangent(self, x, ev):
         m = self.model
         k = tangent_blocks(ev.ms, self.N_floor)
-        corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
-                                       ev.l_p, self.EA_p, self.Jb, self.phi_fn,
-                                       ev.active, self.slack)
+        corr = None
+        if ev.moving.any():
+            Jb, dJb = m.adhesion.Jb(self.all_p, ev.l_p)
+            corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
+                                           ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
+                                           ev.moving, self.slack)
         return self.pattern.matrix(k, corr, m.peel_elem)
 
     def place_prescribed(self, x, tau):
         m = self.model
         x[self.presc_comp, self.presc_node] = (m.X[self.presc_comp, self.presc_node]
                                                + m.prescribed_values(tau))
+
+    def overshoot(self, state):
+        """How far past its bonded length each attached strip has peeled (< 0: not)."""
+        m = self.model
+        return np.where(state.detached, -np.inf, state.l_p - m.bonded)
+
+    def mechanism_nodes(self, ev):
+        """Free nodes that no loaded member holds (only slack/detached/unloaded)."""
+        m = self.model
+        taut = (ev.ms["N"] > 0).astype(float)
+        held = (np.bincount(m.t[0], taut, minlength=m.nnodes)
+                + np.bincount(m.t[1], taut, minlength=m.nnodes))
+        free_nodes = np.unique(self.free_node)
+        return free_nodes[held[free_nodes] == 0]
 
 
 def _dof_comp_node(dof, dofs):
@@ -100,12 +146,6 @@ def _dof_comp_node(dof, dofs):
     return lookup[dofs, 0], lookup[dofs, 1]
 
 
-@dataclass
-class NewtonStats:
-    iterations: int
-    residuals: list
-
-
 def newton(problem, state, tau, tol, max_iter, max_step):
     """Solve the increment ending at path parameter ``tau`` from ``state``.
 
@@ -114,14 +154,12 @@ def newton(problem, state, tau, tol, max_iter, max_step):
     """
     x = state.x.copy()
     problem.place_prescribed(x, tau)
-    ev = problem.evaluate(x, state.l_p)
-    residuals = []
+    ev = problem.evaluate(x, state.l_p, state.detached)
     if problem.pattern is None:              # every junction prescribed
-        residuals.append(0.0)
-        return State(tau, x, ev.l_p), ev, NewtonStats(0, residuals)
+        return State(tau, x, ev.l_p, state.detached.copy()), ev, NewtonStats(0, [0.0])
     r = problem.residual(ev)
     res = float(np.linalg.norm(r))
-    residuals.append(res)
+    residuals = [res]
     it = 0
     while not res <= tol:
         if not np.isfinite(res):
@@ -133,7 +171,7 @@ def newton(problem, state, tau, tol, max_iter, max_step):
         try:
             du = solve_linear(K, -r)
         except SolveError as exc:
-            raise SolveError(f"{exc} near {_weakest(problem, K)}", status="singular") from None
+            raise SolveError(f"{exc} at {_weakest(problem, K)}", status="singular") from None
         big = np.max(np.abs(du))
         if big > max_step:
             du *= max_step / big
@@ -142,7 +180,7 @@ def newton(problem, state, tau, tol, max_iter, max_step):
         for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
             xt = x.copy()
             xt[problem.free_comp, problem.free_node] += alpha * du
-            evt = problem.evaluate(xt, state.l_p)
+            evt = problem.evaluate(xt, state.l_p, state.detached)
             rt = problem.residual(evt)
             rest = float(np.linalg.norm(rt))
             if np.isfinite(rest) and (best is None or rest < best[0]):
@@ -155,7 +193,7 @@ def newton(problem, state, tau, tol, max_iter, max_step):
         res, x, ev, r = best
         residuals.append(res)
         it += 1
-    return State(tau, x, ev.l_p), ev, NewtonStats(it, residuals)
+    return State(tau, x, ev.l_p, state.detached.copy()), ev, NewtonStats(it, residuals)
 
 
 def _weakest(problem, K):
@@ -172,6 +210,91 @@ def _compressed(problem, ev):
     if lam[el] < 1.0 - 1e-10:
         return el
     return None
+
+
+class _Settings:
+    def __init__(self, tol, max_iter, max_step, max_cutbacks):
+        self.tol, self.max_iter, self.max_step = tol, max_iter, max_step
+        self.max_cutbacks = max_cutbacks
+
+
+def _advance(problem, state, tau, cfg, depth):
+    """Reach ``tau`` from ``state``: halve the step on failure, stop at
+    detachment events.  Returns (state, evaluation, stats, cutbacks)."""
+    try:
+        s, ev, st = newton(problem, state, tau, cfg.tol, cfg.max_iter, cfg.max_step)
+        cuts = 0
+    except SolveError:
+        if depth <= 0:
+            raise
+        mid = 0.5 * (state.t + tau)
+        s1, _, st1, c1 = _advance(problem, state, mid, cfg, depth - 1)
+        s, ev, st2, c2 = _advance(problem, s1, tau, cfg, depth - 1)
+        st = NewtonStats(st1.iterations + st2.iterations, st1.residuals + st2.residuals,
+                         st1.events + st2.events)
+        return s, ev, st, 1 + c1 + c2
+    if problem.finite_bond and np.any(problem.overshoot(s) > 0):
+        s_ev, st_ev = _detach(problem, state, s, tau, cfg)
+        s, ev, st2, c2 = _advance(problem, s_ev, tau, cfg, depth)
+        return s, ev, NewtonStats(st_ev.iterations + st2.iterations,
+                                  st_ev.residuals + st2.residuals,
+                                  st_ev.events + st2.events), cuts + c2
+    return s, ev, st, cuts
+
+
+def _detach(problem, state, s_end, tau, cfg):
+    """Locate the first detachment in ``(state.t, tau)`` and detach there.
+
+    ``h(t) = max_i (l_p_i(t) - bonded_i)`` changes sign in the step; its root
+    is found with the Illinois variant of regula falsi, each evaluation a
+    Newton solve from ``state``.  Returns the state just after detachment
+    (re-equilibrated without the detached strips) and the stats.
+    """
+    m = problem.model
+    ta, ha = state.t, float(np.max(problem.overshoot(state)))
+    tb, hb = tau, float(np.max(problem.overshoot(s_end)))
+    sb = s_end
+    iters, residuals = 0, []
+    side = 0
+    scale = float(np.max(np.where(np.isfinite(m.bonded), m.bonded, 0.0)) + 1.0)
+    for _ in range(100):
+        if hb <= 1e-12 * scale or tb - ta <= 1e-15 * max(1.0, abs(tb)):
+            break
+        tc = (ta * hb - tb * ha) / (hb - ha)
+        if not ta < tc < tb:
+            tc = 0.5 * (ta + tb)
+        sc, _, st = newton(problem, state, tc, cfg.tol, cfg.max_iter, cfg.max_step)
+        iters += st.iterations
+        residuals += st.residuals
+        hc = float(np.max(problem.overshoot(sc)))
+        if hc > 0:
+            tb, hb, sb = tc, hc, sc
+            if side == 1:
+                ha *= 0.5
+            side = 1
+        else:
+            ta, ha = tc, hc
+            if side == -1:
+                hb *= 0.5
+            side = -1
+            if hc >= -1e-12 * scale:          # on the bonded length from below
+                tb, hb, sb = tc, 0.0, sc
+    over = problem.overshoot(sb)
+    going = np.nonzero(over >= -1e-9 * scale)[0]
+    new = sb.copy()
+    new.detached[going] = True
+    new.l_p[going] = m.bonded[going]
+    u = None
+    if problem.presc_node.size:
+        n0 = problem.presc_node[0]
+        u = new.x[:, n0] - m.X[:, n0]
+    events = [dict(kind="detached", strip=int(m.peel_strip[i]), peel_index=int(i),
+                   t=float(sb.t), displacement=None if u is None else u.copy())
+              for i in going]
+    # re-equilibrate at the same load without the detached strips
+    after, _, st = newton(problem, new, sb.t, cfg.tol, cfg.max_iter, cfg.max_step)
+    after.detached = new.detached.copy()
+    return after, NewtonStats(iters + st.iterations, residuals + st.residuals, events)
 
 
 def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
@@ -202,6 +325,9 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         Floor of the geometric stiffness, as a fraction of ``E A``, used only
         in the tangent (unloaded members at the flat start); the residual is
         exact, so converged states do not depend on it.
+    max_step
+        Largest nodal move of one Newton correction (default: the longest
+        element), a guard against wild first iterations.
     store
         "full" keeps positions and member fields of every increment;
         "history" keeps only prescribed-node data, peel lengths and statistics.
@@ -221,15 +347,15 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     problem = Problem(model, formulation, tension_only, regularization)
     if max_step is None:
         max_step = float(np.max(model.l0))
-    state = State(0.0, model.X.copy(), np.zeros(model.npeel))
-    ev0 = problem.evaluate(state.x, state.l_p)
+    cfg = _Settings(tol, max_iter, max_step, max_cutbacks)
+    state = State(0.0, model.X.copy(), np.zeros(model.npeel), np.zeros(model.npeel, bool))
+    ev0 = problem.evaluate(state.x, state.l_p, state.detached)
     result = Result(model, problem, store)
-    result._append(state, ev0, NewtonStats(0, [0.0]), 0)
+    result._append(state, ev0, NewtonStats(0, [0.0]), 0, np.zeros(0, np.int64))
     taus = np.linspace(0.0, model.t_end, n_inc + 1)
     for n in range(1, n_inc + 1):
         try:
-            state, ev, stats, cuts = _advance(problem, state, taus[n], tol,
-                                              max_iter, max_step, max_cutbacks)
+            state, ev, stats, cuts = _advance(problem, state, taus[n], cfg, max_cutbacks)
         except SolveError as exc:
             result._stop(exc.status, f"increment {n} (t = {taus[n]:.6g}): {exc}", n)
             break
@@ -240,25 +366,12 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
                          f"(lambda_e = {ev.ms['lam_e'][el]:.6g}); tension-only members "
                          "cannot carry it (use tension_only='slack')", n)
             break
-        result._append(state, ev, stats, cuts)
+        for e in stats.events:
+            e["increment"] = n
+        result._append(state, ev, stats, cuts, problem.mechanism_nodes(ev))
         if callback is not None:
             callback(n, state, ev, stats)
     return result
-
-
-def _advance(problem, state, tau, tol, max_iter, max_step, depth):
-    """Reach ``tau`` from ``state``, halving the step on failure."""
-    try:
-        s, ev, st = newton(problem, state, tau, tol, max_iter, max_step)
-        return s, ev, st, 0
-    except SolveError as exc:
-        if depth <= 0:
-            raise
-        mid = 0.5 * (state.t + tau)
-        s1, _, st1, c1 = _advance(problem, state, mid, tol, max_iter, max_step, depth - 1)
-        s2, ev2, st2, c2 = _advance(problem, s1, tau, tol, max_iter, max_step, depth - 1)
-        return s2, ev2, NewtonStats(st1.iterations + st2.iterations,
-                                    st1.residuals + st2.residuals), 1 + c1 + c2
 
 
 def _positive_int(v, what):
