@@ -19,6 +19,7 @@ class Result:
             raise ValueError("store must be 'full' or 'history'")
         self.model = model
         self.formulation = problem.formulation
+        self.tension_only = "slack" if problem.slack else "stop"
         self.store = store
         self.status = "completed"
         self.message = ""
@@ -212,6 +213,8 @@ class Result:
         lp_elem[:, m.peel_elem] = lp
         l_star = m.l0 + lp_elem
         dens = 0.5 * m.E * m.A * np.log(lam) ** 2
+        if self.tension_only == "slack":
+            dens = np.where(lam < 1.0, 0.0, dens)        # slack: no energy
         stored = np.sum(dens * l_star, axis=1)
         stored_paper = np.sum(dens * l_star * lam, axis=1)
         adhesion = np.sum(self._adhesion.energy(lp), axis=1)

@@ -1,10 +1,13 @@
 """Scene description: nodes, strips, substrate and prescribed displacements.
 
-A :class:`Scene` is what users build; :meth:`Scene.compile` validates it and
-turns it into a :class:`Model`, the flat arrays (shaped ``(dim, n)`` as in
-scikit-fem) that the kernels work on.  Node ids returned by
-:meth:`Scene.add_node` are the first mesh nodes; peel fronts and the interior
-nodes of strips with ``segments > 1`` are appended after them.
+A :class:`Scene` is what users build, one item at a time (``add_node``,
+``add_strip``, ``add_peeling_strip``) or in bulk (``add_nodes``,
+``add_strips``, ``add_peeling_strips``, vectorized for networks of millions of
+strips).  :meth:`Scene.compile` validates it and turns it into a
+:class:`Model`, the flat arrays (shaped ``(dim, n)`` as in scikit-fem) that the
+kernels work on.  Node ids returned by ``add_node`` are the first mesh nodes;
+peel fronts and the interior nodes of strips with ``segments > 1`` are
+appended after them.
 """
 from dataclasses import dataclass, field
 from typing import Optional
@@ -14,8 +17,13 @@ import numpy as np
 from .errors import SceneError
 
 
+def _label(kind, i, names):
+    nm = names[i] if names is not None and i < len(names) else ""
+    return f"{kind} {i}" + (f" '{nm}'" if nm else "")
+
+
 def _vector(value, what, allow_none=False):
-    """A finite 3-vector, or a clear error naming ``what``."""
+    """A finite 3-vector (NaN marks a free component), or a clear error."""
     try:
         items = list(value)
     except TypeError:
@@ -35,21 +43,53 @@ def _vector(value, what, allow_none=False):
     return out
 
 
-def _scalar(value, what, positive=True, allow_zero=False):
+def _vectors(value, n, what):
+    """``(3, n)`` finite array (a single 3-vector is broadcast)."""
     try:
-        v = float(value)
+        a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise SceneError(f"{what}: not a number: {value!r}") from None
-    if not np.isfinite(v):
-        raise SceneError(f"{what} = {value!r}; it must be finite")
-    if positive and (v < 0 or (v == 0 and not allow_zero)):
-        raise SceneError(f"{what} = {v:g}; it must be "
-                         f"{'non-negative' if allow_zero else 'positive'}")
-    return v
+        raise SceneError(f"{what}: not an array of numbers") from None
+    if a.shape == (3,):
+        a = np.repeat(a[:, None], n, axis=1)
+    if a.shape != (3, n):
+        raise SceneError(f"{what}: expected shape (3, {n}), got {a.shape}")
+    bad = np.nonzero(~np.all(np.isfinite(a), axis=0))[0]
+    if bad.size:
+        raise SceneError(f"{what}: column {bad[0]} is {a[:, bad[0]].tolist()}; "
+                         "it must be finite")
+    return a
+
+
+def _scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0):
+    """``(n,)`` array of positive (or non-negative) finite numbers."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SceneError(f"{_label(kind, first, names)}: {what}: not a number: {value!r}") from None
+    a = np.broadcast_to(a, (n,)).copy() if a.ndim == 0 or a.shape == (n,) else None
+    if a is None:
+        raise SceneError(f"{what}: expected a number or {n} numbers")
+    for test, msg in ((~np.isfinite(a), "it must be finite"),
+                      ((a < 0) if allow_zero else (a <= 0),
+                       "it must be " + ("non-negative" if allow_zero else "positive"))):
+        bad = np.nonzero(test)[0]
+        if bad.size:
+            i = bad[0]
+            raise SceneError(f"{_label(kind, first + i, names)}: {what} = {a[i]:g}; {msg}")
+    return a
+
+
+def _ints(value, n, what):
+    a = np.asarray(value)
+    if a.ndim == 0:
+        a = np.full(n, a)
+    if a.shape != (n,) or not (np.issubdtype(a.dtype, np.integer)):
+        raise SceneError(f"{what}: expected {n} integers, got {value!r}")
+    return a.astype(np.int64)
 
 
 def _history(history, what):
-    """Piecewise-linear amplitude as ``(2, k)`` array of (path parameter, factor)."""
+    """Piecewise-linear amplitude as ``(2, k)`` array: times, factors."""
     if history is None:                       # straight ramp t in [0, 1]
         return np.array([[0.0, 1.0], [0.0, 1.0]])
     try:
@@ -70,7 +110,7 @@ def _history(history, what):
 
 @dataclass
 class Strip:
-    """One strip as the user described it (an ordinary or a peeling member)."""
+    """One strip as the user described it (a read-only record)."""
     start: int
     end: Optional[int]           # None for a peeling strip (ends at its front)
     E: float
@@ -117,7 +157,7 @@ class Model:
     dof: np.ndarray              # (3, nnodes) DOF numbers (scikit-fem's nodal_dofs)
     presc_dofs: np.ndarray       # prescribed DOFs
     presc_u: np.ndarray          # their total displacement amplitude
-    presc_hist: list             # per prescribed DOF: (2, k) amplitude table
+    presc_hist: list             # per prescribed node: (2, k) amplitude table
     presc_hist_id: np.ndarray    # index into presc_hist for each prescribed DOF
     free_dofs: np.ndarray        # DOFs solved for by Newton
     n_user_nodes: int
@@ -145,15 +185,13 @@ class Model:
         return self.presc_u * amp[self.presc_hist_id]
 
     def describe_dof(self, dof):
-        node = int(np.nonzero(self.dof == dof)[1][0])
-        comp = "xyz"[int(np.nonzero(self.dof == dof)[0][0])]
-        return f"{self.describe_node(node)} ({comp})"
+        comp, node = np.nonzero(self.dof == dof)
+        return f"{self.describe_node(node[0])} ({'xyz'[int(comp[0])]})"
 
     def describe_node(self, node):
         node = int(node)
         if node < self.n_user_nodes:
-            nm = self.node_names[node]
-            return f"node {node}" + (f" '{nm}'" if nm else "")
+            return _label("node", node, self.node_names)
         hit = np.nonzero(self.front_node == node)[0]
         if hit.size:
             return f"peel front of {self.describe_strip(self.peel_strip[hit[0]])}"
@@ -161,14 +199,15 @@ class Model:
         return f"interior node of {self.describe_strip(self.elem_strip[el])}"
 
     def describe_strip(self, s):
-        s = int(s)
-        nm = self.strip_names[s]
-        return f"strip {s}" + (f" '{nm}'" if nm else "")
+        return _label("strip", int(s), self.strip_names)
 
     def describe_elem(self, el):
         el = int(el)
         return (f"{self.describe_strip(self.elem_strip[el])} segment "
                 f"{int(self.elem_segment[el])}")
+
+
+_STRIP_FIELDS = ("start", "end", "E", "A", "segments", "front", "n_p", "b", "J", "bonded")
 
 
 class Scene:
@@ -181,20 +220,24 @@ class Scene:
         ``substrate_normal`` (default z = 0, normal +z); the strips live on its
         positive side.
     tol
-        Geometric tolerance (relative to the scene size) for "on the substrate"
-        and "tangent to the substrate".
+        Geometric tolerance (relative to the scene size) for "on the substrate",
+        "zero length" and "below the substrate".
     """
 
     def __init__(self, substrate_point=(0.0, 0.0, 0.0),
                  substrate_normal=(0.0, 0.0, 1.0), tol=1e-9):
-        self.nodes = []
+        self._X = []                # blocks of (3, k) node positions
         self.node_names = []
-        self.strips = []
-        self.prescribed = {}      # node -> (u with NaN for free comps, history)
-        self.tol = _scalar(tol, "tol")
+        self._strips = []           # blocks: dict of column arrays
+        self.strip_names = []
+        self.prescribed = {}        # node -> (u with NaN for free comps, history)
+        self.tol = float(_scalars(tol, 1, "tol", kind="scene")[0])
         self.set_substrate(substrate_point, substrate_normal)
+        self._n_nodes = 0
+        self._n_strips = 0
+        self._profiles = []         # J profiles by id (object column)
 
-    # -- building -----------------------------------------------------------
+    # -- substrate and nodes ------------------------------------------------
     def set_substrate(self, point, normal):
         """Set the substrate plane (point on it, normal pointing to the strips)."""
         p = _vector(point, "substrate point")
@@ -207,40 +250,103 @@ class Scene:
     def add_node(self, X, name=None):
         """Add a junction point at reference position ``X``; returns its id."""
         name = "" if name is None else str(name)
-        what = f"node {len(self.nodes)}" + (f" '{name}'" if name else "")
-        self.nodes.append(_vector(X, f"{what} position"))
-        self.node_names.append(name)
-        return len(self.nodes) - 1
+        what = _label("node", self._n_nodes, [""] * self._n_nodes + [name])
+        x = _vector(X, f"{what} position")
+        return int(self.add_nodes(x[:, None], [name])[0])
 
-    def _check_node(self, node, what):
-        if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, np.integer)):
-            raise SceneError(f"{what}: node id must be an integer, got {node!r}")
-        if not 0 <= node < len(self.nodes):
-            raise SceneError(f"{what}: unknown node id {node} (the scene has "
-                             f"{len(self.nodes)} nodes)")
-        return int(node)
+    def add_nodes(self, X, names=None):
+        """Add many nodes at once: ``X`` is ``(3, n)``; returns their ids."""
+        X = np.asarray(X, dtype=float)
+        if X.ndim != 2 or X.shape[0] != 3:
+            raise SceneError(f"add_nodes: positions must be shaped (3, n), got {X.shape}")
+        n = X.shape[1]
+        bad = np.nonzero(~np.all(np.isfinite(X), axis=0))[0]
+        if bad.size:
+            i = self._n_nodes + bad[0]
+            raise SceneError(f"node {i} position: {X[:, bad[0]].tolist()} must be finite")
+        self._X.append(X.copy())
+        self.node_names.extend([""] * n if names is None else [str(s) for s in names])
+        ids = np.arange(self._n_nodes, self._n_nodes + n)
+        self._n_nodes += n
+        return ids
 
-    def _segments(self, segments, what):
-        if isinstance(segments, (bool, np.bool_)) or not isinstance(
-                segments, (int, np.integer)) or segments < 1:
-            raise SceneError(f"{what}: segments must be a positive integer, "
+    @property
+    def n_nodes(self):
+        return self._n_nodes
+
+    @property
+    def n_strips(self):
+        return self._n_strips
+
+    @property
+    def X(self):
+        """Reference positions of the user nodes, ``(3, n_nodes)``."""
+        if len(self._X) > 1:
+            self._X = [np.hstack(self._X)]
+        return self._X[0] if self._X else np.zeros((3, 0))
+
+    @property
+    def nodes(self):
+        """Node positions as rows, ``(n_nodes, 3)`` (``nodes[i]`` is node i)."""
+        return self.X.T
+
+    # -- strips -------------------------------------------------------------
+    def _check_nodes(self, nodes, what_of):
+        nodes = np.asarray(nodes)
+        if nodes.dtype == bool or not np.issubdtype(nodes.dtype, np.integer):
+            raise SceneError(f"{what_of(0)}: node id must be an integer, got "
+                             f"{nodes.tolist()!r}")
+        bad = np.nonzero((nodes < 0) | (nodes >= self._n_nodes))[0]
+        if bad.size:
+            raise SceneError(f"{what_of(bad[0])}: unknown node id {nodes[bad[0]]} "
+                             f"(the scene has {self._n_nodes} nodes)")
+        return nodes.astype(np.int64)
+
+    def _segments(self, segments, n, what_of):
+        seg = np.asarray(segments)
+        if seg.dtype == bool or not np.issubdtype(seg.dtype, np.integer) or np.any(seg < 1):
+            raise SceneError(f"{what_of(0)}: segments must be a positive integer, "
                              f"got {segments!r}")
-        return int(segments)
+        return np.broadcast_to(seg, (n,)).astype(np.int64)
+
+    def _what(self, names):
+        base = self._n_strips
+        allnames = self.strip_names + list(names)
+        return lambda i: _label("strip", base + int(i), allnames)
+
+    def _zero_length(self, Xa, Xb, what_of, detail):
+        L = np.sqrt(np.sum((Xb - Xa) ** 2, axis=0))
+        bad = np.nonzero(L <= self.tol * self._scale())[0]
+        if bad.size:
+            raise SceneError(f"{what_of(bad[0])}: zero length ({detail(bad[0])})")
+        return L
 
     def add_strip(self, a, b, E, A, segments=1, name=None):
         """Add an ordinary (non-peeling) strip between nodes ``a`` and ``b``."""
-        sid = len(self.strips)
-        what = f"strip {sid}" + (f" '{name}'" if name else "")
-        a, b = self._check_node(a, what), self._check_node(b, what)
-        if a == b:
-            raise SceneError(f"{what}: both ends are node {a}")
-        if np.linalg.norm(self.nodes[b] - self.nodes[a]) <= self.tol * self._scale():
-            raise SceneError(f"{what}: zero length (nodes {a} and {b} coincide)")
-        self.strips.append(Strip(a, b, _scalar(E, f"{what}: E"),
-                                 _scalar(A, f"{what}: A"),
-                                 self._segments(segments, what),
-                                 "" if name is None else str(name)))
-        return sid
+        return int(self.add_strips([a], [b], E, A, segments,
+                                   None if name is None else [name])[0])
+
+    def add_strips(self, a, b, E, A, segments=1, names=None):
+        """Add ordinary strips ``a[i] -> b[i]`` (vectorized); returns their ids."""
+        a_arr = np.atleast_1d(np.asarray(a))
+        n = a_arr.size
+        names = [""] * n if names is None else ["" if s is None else str(s) for s in names]
+        what = self._what(names)
+        a = self._check_nodes(a_arr, what)
+        b = self._check_nodes(np.atleast_1d(np.asarray(b)), what)
+        same = np.nonzero(a == b)[0]
+        if same.size:
+            raise SceneError(f"{what(same[0])}: both ends are node {a[same[0]]}")
+        X = self.X
+        self._zero_length(X[:, a], X[:, b], what,
+                          lambda i: f"nodes {a[i]} and {b[i]} coincide")
+        cols = dict(start=a, end=b,
+                    E=_scalars(E, n, "E", names=self.strip_names + names, first=self._n_strips),
+                    A=_scalars(A, n, "A", names=self.strip_names + names, first=self._n_strips),
+                    segments=self._segments(segments, n, what),
+                    front=np.full((3, n), np.nan), n_p=np.full((3, n), np.nan),
+                    b=np.zeros(n), J=np.zeros(n), bonded=np.full(n, np.inf))
+        return self._append_strips(cols, names)
 
     def add_peeling_strip(self, node, front, n_p, E, A, b, J, segments=1,
                           name=None, bonded_length=None):
@@ -256,61 +362,134 @@ class Scene:
         (default: unlimited) is how far the strip is bonded beyond its front:
         when ``l_p`` reaches it the strip detaches and carries nothing.
         """
-        sid = len(self.strips)
-        what = f"strip {sid}" + (f" '{name}'" if name else "")
-        node = self._check_node(node, what)
-        X_e = _vector(front, f"{what}: front")
-        n_p = _vector(n_p, f"{what}: n_p")
-        norm = np.linalg.norm(n_p)
-        if norm == 0:
-            raise SceneError(f"{what}: n_p is the zero vector")
-        n_p = n_p / norm
-        scale = self._scale(X_e)
-        if abs(np.dot(X_e - self.substrate_point, self.substrate_normal)) > self.tol * scale:
-            raise SceneError(f"{what}: front {X_e.tolist()} is not on the substrate "
-                             f"(distance {np.dot(X_e - self.substrate_point, self.substrate_normal):.3g})")
-        if abs(np.dot(n_p, self.substrate_normal)) > 1e-9:
-            raise SceneError(f"{what}: n_p {n_p.tolist()} is not tangent to the "
-                             f"substrate (n_p . normal = {np.dot(n_p, self.substrate_normal):.3g})")
-        if np.linalg.norm(X_e - self.nodes[node]) <= self.tol * scale:
-            raise SceneError(f"{what}: zero length (node {node} sits on its front)")
+        what = self._what([name or ""])
+        fr = _vector(front, f"{what(0)}: front")
+        nd = _vector(n_p, f"{what(0)}: n_p")
+        return int(self.add_peeling_strips(
+            [node], fr[:, None], nd[:, None], E, A, b, J, segments,
+            None if name is None else [name], bonded_length)[0])
+
+    def add_peeling_strips(self, nodes, fronts, n_p, E, A, b, J, segments=1,
+                           names=None, bonded_length=None):
+        """Add peeling strips (vectorized): ``fronts`` and ``n_p`` are ``(3, n)``."""
         from .adhesion import Profile
 
+        nodes_arr = np.atleast_1d(np.asarray(nodes))
+        n = nodes_arr.size
+        names = [""] * n if names is None else ["" if s is None else str(s) for s in names]
+        what = self._what(names)
+        allnames = self.strip_names + names
+        nodes = self._check_nodes(nodes_arr, what)
+        X_e = _vectors(fronts, n, f"{what(0)}: front")
+        npv = _vectors(n_p, n, f"{what(0)}: n_p")
+        norm = np.sqrt(np.sum(npv ** 2, axis=0))
+        zero = np.nonzero(norm == 0)[0]
+        if zero.size:
+            raise SceneError(f"{what(zero[0])}: n_p is the zero vector")
+        npv = npv / norm
+        scale = self._scale(X_e)
+        dist = (X_e - self.substrate_point[:, None]).T @ self.substrate_normal
+        off = np.nonzero(np.abs(dist) > self.tol * scale)[0]
+        if off.size:
+            i = off[0]
+            raise SceneError(f"{what(i)}: front {X_e[:, i].tolist()} is not on the "
+                             f"substrate (distance {dist[i]:.3g})")
+        tilt = npv.T @ self.substrate_normal
+        off = np.nonzero(np.abs(tilt) > 1e-9)[0]
+        if off.size:
+            i = off[0]
+            raise SceneError(f"{what(i)}: n_p {npv[:, i].tolist()} is not tangent to "
+                             f"the substrate (n_p . normal = {tilt[i]:.3g})")
+        self._zero_length(self.X[:, nodes], X_e, what,
+                          lambda i: f"node {nodes[i]} sits on its front")
         if isinstance(J, Profile):
-            Jv = J
-        elif np.ndim(J) == 0 or isinstance(J, str):
-            Jv = _scalar(J, f"{what}: J", allow_zero=True)
+            Jcol = np.array([J] * n, dtype=object)
+        elif np.ndim(J) == 0 and not isinstance(J, (list, tuple)):
+            Jcol = _scalars(J, n, "J", allow_zero=True, names=allnames, first=self._n_strips)
+        elif (isinstance(J, (list, tuple)) and len(J) and np.ndim(J[0]) == 1):
+            Jcol = np.array([Profile(J, f"{what(0)}: J")] * n, dtype=object)
         else:
-            Jv = Profile(J, f"{what}: J")
-        Lb = np.inf if bonded_length is None else _scalar(bonded_length,
-                                                           f"{what}: bonded_length")
-        self.strips.append(Strip(node, None, _scalar(E, f"{what}: E"),
-                                 _scalar(A, f"{what}: A"),
-                                 self._segments(segments, what),
-                                 "" if name is None else str(name), X_e, n_p,
-                                 _scalar(b, f"{what}: b"), Jv, Lb))
-        return sid
+            Jcol = _scalars(J, n, "J", allow_zero=True, names=allnames, first=self._n_strips)
+        Lb = (np.full(n, np.inf) if bonded_length is None else
+              _scalars(bonded_length, n, "bonded_length", names=allnames,
+                       first=self._n_strips))
+        cols = dict(start=nodes, end=np.full(n, -1, np.int64),
+                    E=_scalars(E, n, "E", names=allnames, first=self._n_strips),
+                    A=_scalars(A, n, "A", names=allnames, first=self._n_strips),
+                    segments=self._segments(segments, n, what), front=X_e, n_p=npv,
+                    b=_scalars(b, n, "b", names=allnames, first=self._n_strips),
+                    J=Jcol, bonded=Lb)
+        return self._append_strips(cols, names)
 
+    def _append_strips(self, cols, names):
+        n = cols["start"].size
+        self._strips.append(cols)
+        self.strip_names.extend(names)
+        ids = np.arange(self._n_strips, self._n_strips + n)
+        self._n_strips += n
+        return ids
+
+    def _columns(self):
+        """All strips as one dict of column arrays."""
+        if len(self._strips) > 1:
+            merged = {}
+            for k in _STRIP_FIELDS:
+                parts = [c[k] for c in self._strips]
+                if k in ("front", "n_p"):
+                    merged[k] = np.hstack(parts)
+                elif any(p.dtype == object for p in parts):
+                    merged[k] = np.concatenate([p.astype(object) for p in parts])
+                else:
+                    merged[k] = np.concatenate(parts)
+            self._strips = [merged]
+        return self._strips[0] if self._strips else None
+
+    @property
+    def strips(self):
+        """The strips as read-only :class:`Strip` records (for small scenes)."""
+        c = self._columns()
+        if c is None:
+            return []
+        out = []
+        for i in range(self._n_strips):
+            peel = c["end"][i] < 0
+            out.append(Strip(int(c["start"][i]), None if peel else int(c["end"][i]),
+                             float(c["E"][i]), float(c["A"][i]), int(c["segments"][i]),
+                             self.strip_names[i],
+                             c["front"][:, i].copy() if peel else None,
+                             c["n_p"][:, i].copy() if peel else None,
+                             float(c["b"][i]), c["J"][i], float(c["bonded"][i])))
+        return out
+
+    @property
+    def peeling_strips(self):
+        """Ids of the peeling strips, in the order they were added."""
+        c = self._columns()
+        return [] if c is None else np.nonzero(c["end"] < 0)[0].tolist()
+
+    # -- boundary conditions ------------------------------------------------
     def prescribe(self, node, u, history=None):
         """Prescribe the total displacement ``u`` of ``node`` over the load path.
 
         Components given as ``None`` stay free.  ``history`` is an optional
-        piecewise-linear amplitude ``[(t0=0, 0), (t1, f1), ...]``: the
+        piecewise-linear amplitude ``[(0, 0), (t1, f1), ...]``: the
         displacement at path parameter ``t`` is ``u * f(t)``; the default is a
         straight ramp from 0 at ``t = 0`` to ``u`` at ``t = 1``.
         """
         what = f"prescribe(node {node})"
-        node = self._check_node(node, what)
+        if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, np.integer)):
+            raise SceneError(f"{what}: node id must be an integer, got {node!r}")
+        node = int(self._check_nodes(np.array([node]), lambda i: what)[0])
         uu = _vector(u, f"{what}: u", allow_none=True)
         h = _history(history, what)
         if node in self.prescribed:
             u_old, h_old = self.prescribed[node]
             both = ~np.isnan(u_old) & ~np.isnan(uu)
             same_hist = h_old.shape == h.shape and np.allclose(h_old, h)
-            if np.any(both) and (not np.allclose(u_old[both], uu[both]) or not same_hist):
+            if np.any(both) and not np.allclose(u_old[both], uu[both]):
                 raise SceneError(f"node {node} is prescribed twice with different "
                                  f"values: {u_old.tolist()} and {uu.tolist()}")
-            if not same_hist and np.any(~np.isnan(uu)):
+            if not same_hist:
                 raise SceneError(f"node {node} is prescribed twice with different "
                                  "histories")
             uu = np.where(np.isnan(uu), u_old, uu)
@@ -321,87 +500,68 @@ class Scene:
         self.prescribe(node, [0.0, 0.0, 0.0])
 
     # -- helpers ------------------------------------------------------------
-    def _scale(self, *extra):
-        pts = list(self.nodes) + list(extra)
-        if not pts:
+    def _scale(self, extra=None):
+        X = self.X
+        if extra is not None:
+            X = np.hstack((X, extra))
+        if X.size == 0:
             return 1.0
-        P = np.array(pts)
-        return max(1.0, float(np.max(np.abs(P - self.substrate_point))))
-
-    @property
-    def peeling_strips(self):
-        """Ids of the peeling strips, in the order they were added."""
-        return [i for i, s in enumerate(self.strips) if s.peeling]
+        return max(1.0, float(np.max(np.abs(X - self.substrate_point[:, None]))))
 
     # -- compile ------------------------------------------------------------
     def compile(self):
-        """Validate and flatten the scene into a :class:`Model`."""
+        """Validate and flatten the scene into a :class:`Model` (vectorized)."""
         from skfem import Basis, ElementLineP1, ElementVector
 
         from .adhesion import Adhesion
         from .mesh import MeshLine3D
 
-        if not self.nodes:
+        if self._n_nodes == 0:
             raise SceneError("the scene has no nodes")
-        if not self.strips:
+        if self._n_strips == 0:
             raise SceneError("the scene has no strips")
         if not self.prescribed:
             raise SceneError("no node is prescribed: displacement control needs "
                              "at least one prescribed node (use prescribe or fix)")
-        scale = self._scale()
-        nu = len(self.nodes)
-        X_user = np.array(self.nodes).T
+        X_user = self.X
+        nu = X_user.shape[1]
         height = (X_user - self.substrate_point[:, None]).T @ self.substrate_normal
-        below = np.nonzero(height < -self.tol * scale)[0]
+        below = np.nonzero(height < -self.tol * self._scale())[0]
         if below.size:
             i = below[0]
-            raise SceneError(f"{self._node_label(i)} is below the substrate "
-                             f"(height {height[i]:.3g})")
-
-        # node numbering: user nodes, then fronts, then strip-interior nodes
-        npeel = sum(s.peeling for s in self.strips)
-        points = [X_user, np.zeros((3, npeel))]
-        next_node = nu + npeel
-        starts, ends, l0s, Es, As, est, eseg = [], [], [], [], [], [], []
-        peel_elem, peel_strip, front_node = [], [], []
-        X_e, n_p, bs, Js, Lbs = [], [], [], [], []
-        ip = 0
-        for sid, s in enumerate(self.strips):
-            Xa = self.nodes[s.start]
-            if s.peeling:
-                end = nu + ip
-                Xb = s.front
-                points[1][:, ip] = Xb
-            else:
-                end, Xb = s.end, self.nodes[s.end]
-            k = s.segments
-            frac = np.arange(1, k) / k
-            interior = Xa[:, None] + (Xb - Xa)[:, None] * frac[None]
-            ids = np.arange(next_node, next_node + k - 1)
-            next_node += k - 1
-            points.append(interior)
-            chain = np.concatenate(([s.start], ids, [end]))
-            e0 = sum(len(c) for c in starts)   # first element of this strip
-            starts.append(chain[:-1])
-            ends.append(chain[1:])
-            L = np.linalg.norm(Xb - Xa)
-            l0s.append(np.full(k, L / k))
-            Es.append(np.full(k, s.E))
-            As.append(np.full(k, s.A))
-            est.append(np.full(k, sid))
-            eseg.append(np.arange(k))
-            if s.peeling:
-                peel_elem.append(e0 + k - 1)
-                peel_strip.append(sid)
-                front_node.append(end)
-                X_e.append(s.front)
-                n_p.append(s.n_p)
-                bs.append(s.b)
-                Js.append(s.J)
-                Lbs.append(s.bonded_length)
-                ip += 1
-        X = np.hstack(points)
-        t = np.vstack((np.concatenate(starts), np.concatenate(ends))).astype(np.int64)
+            raise SceneError(f"{_label('node', i, self.node_names)} is below the "
+                             f"substrate (height {height[i]:.3g})")
+        c = self._columns()
+        ns = self._n_strips
+        peel = c["end"] < 0
+        npeel = int(peel.sum())
+        peel_strip = np.nonzero(peel)[0]
+        front_node = nu + np.arange(npeel)
+        end = c["end"].copy()
+        end[peel_strip] = front_node
+        Xa = X_user[:, c["start"]]
+        Xb = np.where(peel[None], c["front"], X_user[:, np.maximum(c["end"], 0)])
+        k = c["segments"]
+        # elements: strip i has k_i segments, its interior nodes numbered in order
+        nel = int(k.sum())
+        elem_strip = np.repeat(np.arange(ns), k)
+        first = np.concatenate(([0], np.cumsum(k)[:-1]))
+        elem_segment = np.arange(nel) - first[elem_strip]
+        n_int = k - 1
+        int_first = nu + npeel + np.concatenate(([0], np.cumsum(n_int)[:-1]))
+        # interior node j of strip i (1 <= j <= k_i - 1) gets int_first[i] + j - 1
+        seg = elem_segment
+        ks = k[elem_strip]
+        t0 = np.where(seg == 0, c["start"][elem_strip], int_first[elem_strip] + seg - 1)
+        t1 = np.where(seg == ks - 1, end[elem_strip], int_first[elem_strip] + seg)
+        int_strip = np.repeat(np.arange(ns), n_int)
+        int_j = np.arange(int(n_int.sum())) - (int_first[int_strip] - nu - npeel) + 1
+        frac = int_j / k[int_strip]
+        X_int = Xa[:, int_strip] + (Xb - Xa)[:, int_strip] * frac
+        X = np.hstack((X_user, c["front"][:, peel_strip], X_int))
+        t = np.vstack((t0, t1)).astype(np.int64)
+        L = np.sqrt(np.sum((Xb - Xa) ** 2, axis=0))
+        l0 = (L / k)[elem_strip]
         mesh = MeshLine3D(X, t.astype(np.int32))
         dof = Basis(mesh, ElementVector(ElementLineP1(), dim=3)).nodal_dofs
         nnodes = X.shape[1]
@@ -420,59 +580,56 @@ class Scene:
             raise SceneError("no displacement component is prescribed")
         pd = np.array(pd, dtype=np.int64)
         order = np.argsort(pd)
-        front_dofs = dof[:, np.array(front_node, dtype=np.int64)].ravel() if npeel else np.zeros(0, np.int64)
         fixed = np.zeros(3 * nnodes, bool)
         fixed[pd] = True
-        fixed[front_dofs] = True
+        fixed[dof[:, front_node].ravel()] = True
         free = np.nonzero(~fixed)[0]
         t_end = max(h[0, -1] for h in hists)
-
+        Jcol = c["J"][peel_strip]
+        J_start = np.array([j.value_and_slope(np.zeros(1))[0][0] if hasattr(j, "J")
+                            else j for j in Jcol], dtype=float) if Jcol.dtype == object \
+            else Jcol.astype(float)
+        last = first + k - 1
         model = Model(
-            scene=self, mesh=mesh, X=X, t=t, l0=np.concatenate(l0s),
-            E=np.concatenate(Es), A=np.concatenate(As),
-            elem_strip=np.concatenate(est), elem_segment=np.concatenate(eseg),
-            peel_elem=np.array(peel_elem, dtype=np.int64),
-            peel_strip=np.array(peel_strip, dtype=np.int64),
-            front_node=np.array(front_node, dtype=np.int64),
-            X_e=np.array(X_e).T.reshape(3, npeel),
-            n_p=np.array(n_p).T.reshape(3, npeel),
-            b=np.array(bs, dtype=float),
-            J=np.array([j if np.ndim(j) == 0 and not hasattr(j, "J") else j.J[0]
-                        for j in Js], dtype=float),
-            adhesion=Adhesion(Js, bs), bonded=np.array(Lbs, dtype=float),
+            scene=self, mesh=mesh, X=X, t=t, l0=l0,
+            E=c["E"][elem_strip], A=c["A"][elem_strip],
+            elem_strip=elem_strip, elem_segment=elem_segment,
+            peel_elem=last[peel_strip], peel_strip=peel_strip,
+            front_node=front_node, X_e=c["front"][:, peel_strip].copy(),
+            n_p=c["n_p"][:, peel_strip].copy(), b=c["b"][peel_strip].copy(),
+            J=J_start, adhesion=Adhesion(Jcol, c["b"][peel_strip]),
+            bonded=c["bonded"][peel_strip].copy(),
             dof=dof, presc_dofs=pd[order], presc_u=np.array(pu)[order],
             presc_hist=hists, presc_hist_id=np.array(ph_id)[order],
             free_dofs=free, n_user_nodes=nu, t_end=float(t_end),
             substrate_point=self.substrate_point,
             substrate_normal=self.substrate_normal,
-            strip_names=[s.name for s in self.strips],
-            node_names=list(self.node_names))
-        _check_mechanisms(model, self)
+            strip_names=list(self.strip_names), node_names=list(self.node_names))
+        _check_mechanisms(model)
         return model
 
-    def _node_label(self, i):
-        nm = self.node_names[i]
-        return f"node {i}" + (f" '{nm}'" if nm else "")
 
-
-def _check_mechanisms(model, scene):
+def _check_mechanisms(model):
     """Refuse free nodes that nothing can hold: isolated, dangling or floating."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     n = model.nnodes
     degree = np.bincount(model.t.ravel(), minlength=n)
-    anchored = np.zeros(n, bool)
+    is_presc = np.zeros(model.dof.size, bool)
+    is_presc[model.presc_dofs] = True
+    presc_any = is_presc[model.dof].any(axis=0)
+    presc_all = is_presc[model.dof].all(axis=0)
+    anchored = presc_any.copy()
     anchored[model.front_node] = True
-    presc_nodes = np.nonzero(np.isin(model.dof, model.presc_dofs).any(axis=0))[0]
-    fully = np.isin(model.dof, model.presc_dofs).all(axis=0)
-    anchored[presc_nodes] = True
     user = np.arange(model.n_user_nodes)
     lonely = user[(degree[user] == 0) & ~anchored[user]]
     if lonely.size:
         raise SceneError(f"{model.describe_node(lonely[0])} is connected to no strip "
                          "and not prescribed: it is a mechanism")
-    dangling = np.nonzero((degree == 1) & ~fully & ~np.isin(np.arange(n), model.front_node))[0]
+    is_front = np.zeros(n, bool)
+    is_front[model.front_node] = True
+    dangling = np.nonzero((degree == 1) & ~presc_all & ~is_front)[0]
     if dangling.size:
         raise SceneError(f"{model.describe_node(dangling[0])} is held by a single "
                          "strip and not fully prescribed: it is a mechanism "

@@ -131,7 +131,7 @@ class Problem:
     def mechanism_nodes(self, ev):
         """Free nodes that no loaded member holds (only slack/detached/unloaded)."""
         m = self.model
-        taut = (ev.ms["N"] > 0).astype(float)
+        taut = (ev.ms["N"] > self.N_floor).astype(float)
         held = (np.bincount(m.t[0], taut, minlength=m.nnodes)
                 + np.bincount(m.t[1], taut, minlength=m.nnodes))
         free_nodes = np.unique(self.free_node)

@@ -57,3 +57,33 @@ def v_limit(g):
     theta = np.arccos(c)
     N_over_EA = -np.log(c) * c
     return theta, N_over_EA, 2 * N_over_EA * np.sin(theta)
+
+
+def strip_force_slack(lp, xs, Xe, n_p, l0, E, A):
+    """As strip_force, zero when the strip is shorter than stress-free."""
+    d = Xe + lp * n_p - xs
+    l = np.linalg.norm(d)
+    if l < l0 + lp:
+        return np.zeros(3)
+    return strip_force(lp, xs, Xe, n_p, l0, E, A)
+
+
+def profile_step(lp_old, xs, Xe, n_p, l0, E, A, b, J_of, breaks):
+    """Reference 1 on a patterned substrate: J piecewise constant with jumps at
+    ``breaks`` (right-continuous).  Root-find stripe by stripe; a front that
+    reaches a jump it cannot pass stays pinned there."""
+    edges = [s for s in breaks if s > lp_old] + [np.inf]
+    lo = lp_old
+    for hi in edges:
+        Jv = J_of(lo)
+        f = lambda lp: phi_ref(lp, xs, Xe, n_p, l0, E, A, b, Jv)
+        if f(lo) <= 0:
+            return lo                      # no progress in this stripe
+        top = hi if np.isfinite(hi) else lo + max(1.0, l0)
+        while not np.isfinite(hi) and f(top) > 0:
+            top = lo + 2 * (top - lo)
+        if np.isfinite(hi) and f(hi) > 0:  # passes the whole stripe
+            lo = hi
+            continue
+        return brentq(f, lo, top, xtol=1e-14, rtol=1e-15, maxiter=500)
+    return lo
