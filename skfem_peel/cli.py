@@ -1,0 +1,294 @@
+"""The ``skfem-peel`` command: ``run``, ``plot``, ``render`` and ``check``.
+
+Exit status: 0 success; 1 the run stopped before the end of the load path
+(every completed increment is on disk, the reason in ``status.json``) or a
+requested plot/render failed; 2 bad input (scene file, arguments, missing
+run files), with one message naming the file and the key or line; 130
+interrupted.
+"""
+import argparse
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+
+EXIT_OK, EXIT_STOPPED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
+
+
+class CLIError(Exception):
+    """An error reported as one line on stderr with an exit status."""
+
+    def __init__(self, message, code=EXIT_INPUT):
+        super().__init__(message)
+        self.code = code
+
+
+def _say(args, *msg):
+    if not getattr(args, "quiet", False):
+        print(*msg, file=sys.stderr)
+
+
+# -- progress ----------------------------------------------------------------
+class Progress:
+    """``solve`` callback: a tqdm bar with the load-point reaction and how many
+    fronts are peeling (nothing when quiet or tqdm is missing)."""
+
+    def __init__(self, model, total, quiet=False):
+        from .history import load_node
+
+        self.node, self.npeel, self.bar = load_node(model), model.npeel, None
+        if quiet:
+            return
+        try:
+            from tqdm import tqdm
+        except ImportError:
+            print("skfem-peel: install tqdm for a progress bar", file=sys.stderr)
+            return
+        self.bar = tqdm(total=total, unit="inc", desc="solving", file=sys.stderr,
+                        dynamic_ncols=True, leave=True)
+
+    def __call__(self, increment, state, evaluation, stats):
+        if self.bar is None:
+            return
+        import numpy as np
+
+        R = float(np.linalg.norm(evaluation.R[:, self.node]))
+        k = int(np.count_nonzero(evaluation.active))
+        self.bar.set_postfix_str(f"|R|={R:.4g}, peeling {k}/{self.npeel}, "
+                                 f"newton {stats.iterations}", refresh=False)
+        self.bar.update(increment - self.bar.n)
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+# -- run -----------------------------------------------------------------------
+def _stale(out, prefix):
+    """Files of an earlier run in ``out`` that this run rewrites."""
+    names = {"history.csv", "status.json", "force-displacement.png",
+             "peel-lengths.png", f"{prefix}.pvd"}
+    series = re.compile(rf"{re.escape(prefix)}_\d+\.(vtu|png)")
+    found = [p for p in out.iterdir() if p.is_file() and
+             (p.name in names or series.fullmatch(p.name))]
+    if (out / "render").is_dir():
+        found += [p for p in (out / "render").iterdir() if series.fullmatch(p.name)]
+    return found
+
+
+def cmd_run(args):
+    import numpy as np
+
+    from .scenefile import SceneFileError, load_scene
+
+    try:
+        scene, settings = load_scene(args.scene)
+    except SceneFileError as exc:
+        raise CLIError(str(exc)) from None
+    solver, output = dict(settings["solver"]), dict(settings["output"])
+    if args.increments is not None:
+        solver["increments"] = args.increments
+    if args.every is not None:
+        output["every"] = args.every
+    if args.render is not None:
+        output["render"] = args.render
+    out = Path(args.output) if args.output else Path("out") / Path(args.scene).stem
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"{out}: exists and is not a directory")
+    model = scene.compile()          # validated by load_scene: cannot fail here
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CLIError(f"{out}: cannot create the output directory: {exc}") from None
+
+    from . import __version__, solve
+    from .history import result_status, write_history, write_status
+
+    for p in _stale(out, output["prefix"]):
+        p.unlink()
+    src = Path(args.scene)
+    shutil.copyfile(src, out / f"scene{src.suffix}")
+    base = dict(title=settings["title"], scene=str(src), output=str(out),
+                skfem_peel_version=__version__, solver=solver)
+    write_status(out / "status.json", status="running", **base)
+    t0 = time.perf_counter()
+    progress = Progress(model, solver["increments"], args.quiet)
+    try:
+        result = solve(model, callback=progress, **solver)
+    except KeyboardInterrupt:
+        progress.close()
+        write_status(out / "status.json", status="interrupted",
+                     message="interrupted by the user; nothing was written",
+                     elapsed_seconds=time.perf_counter() - t0, **base)
+        print("skfem-peel: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    finally:
+        progress.close()
+    elapsed = time.perf_counter() - t0
+
+    files = {"history": "history.csv", "scene_copy": f"scene{src.suffix}"}
+    write_history(result, out / "history.csv")
+    if output["vtk"]:
+        n = result.n_increments
+        rows = np.union1d(np.arange(0, n + 1, output["every"]), [n])
+        from .vtk import write_vtk
+        files["series"] = write_vtk(result, out / output["prefix"], rows).name
+    code = EXIT_OK if result.ok else EXIT_STOPPED
+    problems = []
+    if output["plot"]:
+        try:
+            from .plot import plot_history
+            files["plots"] = [p.name for p in plot_history(out / "history.csv")]
+        except ImportError as exc:
+            problems.append(f"no plots: {exc} (install skfem-peel[plot])")
+    status = dict(base, **result_status(result), elapsed_seconds=elapsed, files=files)
+    write_status(out / "status.json", **status)
+    if output["render"] and output["vtk"]:
+        try:
+            from .render import render_series
+            pngs = render_series(out / files["series"], output["render"],
+                                 out / "render", output["render_scalar"])
+            status["files"]["render"] = [str(p.relative_to(out)) for p in pngs]
+            write_status(out / "status.json", **status)
+        except (ImportError, ValueError, RuntimeError) as exc:
+            problems.append(f"no render: {exc}")
+    for p in problems:
+        print(f"skfem-peel: {p}", file=sys.stderr)
+        code = max(code, EXIT_STOPPED)
+    if not result.ok:
+        print(f"skfem-peel: run stopped ({result.status}): {result.message}; "
+              f"increments 0..{result.n_increments} are in {out}", file=sys.stderr)
+    else:
+        _say(args, f"completed {result.n_increments} increments in {elapsed:.2f} s; "
+                   f"results in {out}")
+    return code
+
+
+# -- plot, render, check ----------------------------------------------------------
+def _run_dir(path):
+    d = Path(path)
+    if not d.is_dir():
+        raise CLIError(f"{d}: no such run directory")
+    return d
+
+
+def cmd_plot(args):
+    d = _run_dir(args.dir)
+    if not (d / "history.csv").is_file():
+        raise CLIError(f"{d}: no history.csv (run 'skfem-peel run' first)")
+    try:
+        from .plot import plot_history
+    except ImportError as exc:
+        raise CLIError(f"plotting needs matplotlib: {exc}", EXIT_STOPPED) from None
+    try:
+        paths = plot_history(d)
+    except ValueError as exc:
+        raise CLIError(str(exc)) from None
+    _say(args, "wrote " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
+
+
+def cmd_render(args):
+    d = Path(args.dir)
+    if not d.exists():
+        raise CLIError(f"{d}: no such run directory")
+    try:
+        from .render import find_series, render_series
+        pvd = find_series(d)
+        paths = render_series(pvd, args.increments, args.output, args.scalar,
+                              tuple(args.size))
+    except ImportError as exc:
+        raise CLIError(f"rendering needs pyvista: {exc}", EXIT_STOPPED) from None
+    except (FileNotFoundError, ValueError) as exc:
+        raise CLIError(str(exc)) from None
+    _say(args, "wrote " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
+
+
+def cmd_check(args):
+    from .history import load_node
+    from .scenefile import SceneFileError, load_scene
+
+    try:
+        scene, settings = load_scene(args.scene)
+    except SceneFileError as exc:
+        raise CLIError(str(exc)) from None
+    m = scene.compile()
+    print(f"{args.scene}: ok: {len(scene.nodes)} nodes, {len(scene.strips)} strips "
+          f"({m.npeel} peeling), {m.nelems} elements, {m.presc_dofs.size} prescribed "
+          f"components, load point {m.describe_node(load_node(m))}, "
+          f"{settings['solver']['increments']} increments")
+    return EXIT_OK
+
+
+# -- parser --------------------------------------------------------------------
+def _increments(text):
+    return [int(v) for v in text.replace(",", " ").split()]
+
+
+def build_parser():
+    p = argparse.ArgumentParser(
+        prog="skfem-peel",
+        description="Simultaneous peeling of thin elastic strip networks "
+                    "(Özdemir 2017): run scene files, plot and render results.")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("run", help="solve a scene file and write results",
+                       description="Solve SCENE (TOML or JSON) and write the "
+                       "ParaView series, history.csv, status.json and plots to DIR.")
+    r.add_argument("scene", metavar="SCENE")
+    r.add_argument("-o", "--output", metavar="DIR",
+                   help="output directory (default: out/<scene name>)")
+    r.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+    r.add_argument("-n", "--increments", type=int, metavar="N",
+                   help="override solver.increments")
+    r.add_argument("--every", type=int, metavar="K",
+                   help="write every K-th increment to the series (and the last)")
+    r.add_argument("--render", type=_increments, metavar="INCS",
+                   help="render these increments after the run, e.g. '0,50,-1'")
+    r.set_defaults(func=cmd_run)
+
+    pl = sub.add_parser("plot", help="redraw the plots of a run from history.csv")
+    pl.add_argument("dir", metavar="DIR")
+    pl.add_argument("-q", "--quiet", action="store_true")
+    pl.set_defaults(func=cmd_plot)
+
+    rd = sub.add_parser("render", help="PNG snapshots of a run with pyvista (off-screen)")
+    rd.add_argument("dir", metavar="DIR", help="run directory (or a .pvd)")
+    rd.add_argument("-i", "--increments", type=_increments, metavar="INCS",
+                    help="increments to draw, e.g. '0,10,-1' (default: the last)")
+    rd.add_argument("--scalar", default="axial_force",
+                    help="cell array that colours the tubes (default axial_force)")
+    rd.add_argument("--size", type=int, nargs=2, default=(1280, 960), metavar=("W", "H"))
+    rd.add_argument("-o", "--output", metavar="OUTDIR",
+                    help="where to write the PNGs (default DIR/render)")
+    rd.add_argument("-q", "--quiet", action="store_true")
+    rd.set_defaults(func=cmd_render)
+
+    c = sub.add_parser("check", help="validate a scene file without solving")
+    c.add_argument("scene", metavar="SCENE")
+    c.set_defaults(func=cmd_check)
+    return p
+
+
+def main(argv=None):
+    """Entry point of ``skfem-peel``; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    if getattr(args, "increments", None) is not None and args.command == "run" \
+            and args.increments < 1:
+        print("skfem-peel: error: --increments must be a positive integer",
+              file=sys.stderr)
+        return EXIT_INPUT
+    if getattr(args, "every", None) is not None and args.every < 1:
+        print("skfem-peel: error: --every must be a positive integer", file=sys.stderr)
+        return EXIT_INPUT
+    try:
+        return args.func(args)
+    except CLIError as exc:
+        print(f"skfem-peel: error: {exc}", file=sys.stderr)
+        return exc.code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""Load-path history on disk: ``history.csv`` (one row per stored increment)
+and ``status.json`` (how a run ended).  See ``docs/output.md`` for the columns.
+
+Also the helpers that pick out prescribed nodes and the load point, shared by
+the VTK writer, the plots and the command line.
+"""
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+#: Trailing per-increment columns of ``history.csv`` after the node and strip ones.
+STAT_COLUMNS = ("n_peeling", "newton_iterations", "residual", "cutbacks")
+
+
+def prescribed_nodes(model):
+    """Mesh nodes with at least one prescribed component, ascending."""
+    return np.nonzero(np.isin(model.dof, model.presc_dofs).any(axis=0))[0]
+
+
+def load_node(model):
+    """The load point: the first node with a non-zero prescribed displacement
+    (the first prescribed node if every prescribed displacement is zero)."""
+    node_of = np.empty(model.dof.size, dtype=np.int64)
+    node_of[model.dof] = np.broadcast_to(np.arange(model.nnodes), model.dof.shape)
+    moving = node_of[model.presc_dofs[model.presc_u != 0]]
+    if moving.size:
+        return int(moving.min())
+    return int(prescribed_nodes(model)[0])
+
+
+def _unique(labels):
+    """Make labels unique by appending ``#k`` to repeats."""
+    seen, out = {}, []
+    for lab in labels:
+        k = seen.get(lab, 0)
+        seen[lab] = k + 1
+        out.append(lab if k == 0 else f"{lab}#{k}")
+    return out
+
+
+def node_labels(model, nodes):
+    """Column labels of ``nodes``: the node name, else ``node<id>``."""
+    return _unique([model.node_names[n] if n < model.n_user_nodes and model.node_names[n]
+                    else f"node{n}" for n in nodes])
+
+
+def strip_labels(model, strips):
+    """Column labels of ``strips``: the strip name, else ``strip<id>``."""
+    return _unique([model.strip_names[s] or f"strip{s}" for s in strips])
+
+
+def nodal_forces(model, positions, axial_force):
+    """Internal force (= force needed to hold each node) from stored member
+    fields, ``(k, 3, nnodes)`` for ``positions (k, 3, nnodes)`` and
+    ``axial_force (k, nelems)``: ``-N n`` at element starts, ``+N n`` at ends."""
+    from scipy.sparse import csr_matrix
+
+    t = model.t
+    d = positions[:, :, t[1]] - positions[:, :, t[0]]
+    fn = axial_force[:, None, :] * d / np.sqrt(np.einsum('kij,kij->kj', d, d))[:, None, :]
+    ne, nn = model.nelems, model.nnodes
+    B = csr_matrix((np.concatenate((np.ones(ne), -np.ones(ne))),
+                    (np.tile(np.arange(ne), 2), np.concatenate((t[1], t[0])))),
+                   shape=(ne, nn))
+    k = positions.shape[0]
+    return np.asarray(fn.reshape(k * 3, ne) @ B).reshape(k, 3, nn)
+
+
+def prescribed_data(result):
+    """Displacements and reactions of the prescribed nodes:
+    ``(nodes, u, R)`` with ``u, R`` shaped ``(n+1, 3, len(nodes))``."""
+    m = result.model
+    nodes = prescribed_nodes(m)
+    if getattr(result, "store", "full") == "full":
+        x = result.positions
+        u = x[:, :, nodes] - m.X[:, nodes]
+        R = nodal_forces(m, x, result.axial_force)[:, :, nodes]
+    else:  # history-only results keep prescribed-node data; one call per node
+        u = np.stack([result.displacement(n) for n in nodes], axis=2)
+        R = np.stack([result.reaction(n) for n in nodes], axis=2)
+    return nodes, u, R
+
+
+def history_table(result):
+    """Column names and the ``(n+1, ncols)`` table written to ``history.csv``."""
+    m = result.model
+    nodes, u, R = prescribed_data(result)
+    labels = node_labels(m, nodes)
+    names = ["increment", "t"]
+    cols = [np.arange(result.n_increments + 1, dtype=float), result.t]
+    for j, lab in enumerate(labels):
+        names += [f"{lab}.u_{c}" for c in "xyz"] + [f"{lab}.R_{c}" for c in "xyz"]
+        cols += [u[:, 0, j], u[:, 1, j], u[:, 2, j], R[:, 0, j], R[:, 1, j], R[:, 2, j]]
+    lp = result.peel_length
+    names += [f"{lab}.l_p" for lab in strip_labels(m, m.peel_strip)]
+    cols += list(lp.T)
+    names += list(STAT_COLUMNS)
+    cols += [result.peeling.sum(axis=1).astype(float),
+             np.asarray(result.newton_iterations, dtype=float),
+             np.array([r[-1] if len(r) else 0.0 for r in result.residuals]),
+             np.asarray(result.cutbacks, dtype=float)]
+    return names, np.column_stack(cols)
+
+
+def write_history(result, path):
+    """Write ``history.csv`` for ``result``; returns the path."""
+    names, table = history_table(result)
+    path = Path(path)
+    ints = {"increment", "n_peeling", "newton_iterations", "cutbacks"}
+    is_int = np.array([n in ints for n in names])
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(names)
+        for row in table:          # one line per increment
+            w.writerow([str(int(v)) if k else repr(float(v))
+                        for v, k in zip(row, is_int)])
+    return path
+
+
+def read_history(path):
+    """Read ``history.csv`` (a file or the directory holding it) into an
+    ordered ``{column: (n+1,) float array}``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "history.csv"
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}: empty file (no header)")
+    names, body = rows[0], [r for r in rows[1:] if r]
+    try:
+        data = np.array(body, dtype=float).reshape(len(body), len(names))
+    except ValueError:
+        raise ValueError(f"{path}: rows do not match the {len(names)} header "
+                         "columns or hold non-numbers") from None
+    return {n: data[:, k] for k, n in enumerate(names)}
+
+
+def write_status(path, **fields):
+    """Write ``status.json`` (``fields`` merged into a JSON object)."""
+    path = Path(path)
+    with open(path, "w") as f:
+        json.dump(fields, f, indent=2, default=_jsonable)
+        f.write("\n")
+    return path
+
+
+def read_status(path):
+    """Read ``status.json`` (a file or the directory holding it)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "status.json"
+    with open(path) as f:
+        return json.load(f)
+
+
+def result_status(result):
+    """The ``status.json`` fields describing how ``result`` ended."""
+    return dict(status=result.status, message=result.message,
+                completed_increments=result.n_increments,
+                failed_increment=result.failed_increment,
+                t_reached=float(result.t[-1]), t_end=float(result.model.t_end))
+
+
+def _jsonable(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, (np.ndarray, tuple)):
+        return list(v)
+    if isinstance(v, Path):
+        return str(v)
+    raise TypeError(f"not JSON serializable: {type(v).__name__}")

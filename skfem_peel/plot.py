@@ -1,0 +1,86 @@
+"""Plots of a run's ``history.csv`` (matplotlib, imported only here, no pyplot:
+works without a display).
+
+``force-displacement.png``: reaction magnitude ``|R|`` against displacement
+magnitude ``|u|`` of every prescribed node that moves; ``peel-lengths.png``:
+every ``l_p`` against ``|u|`` of the load point.
+"""
+from pathlib import Path
+
+import numpy as np
+
+from .history import read_history, read_status
+
+
+def _moving_nodes(hist):
+    """Labels of prescribed nodes whose displacement is not identically zero,
+    in column order."""
+    labels = [c[:-len(".u_x")] for c in hist if c.endswith(".u_x")]
+    return [lab for lab in labels
+            if any(np.any(hist[f"{lab}.u_{c}"] != 0) for c in "xyz")] or labels[:1]
+
+
+def _magnitude(hist, lab, q):
+    return np.sqrt(sum(hist[f"{lab}.{q}_{c}"] ** 2 for c in "xyz"))
+
+
+def _figure(size=(6.4, 4.4)):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def plot_history(source, out_dir=None, dpi=150):
+    """Draw the plots of a run directory (or of a ``history.csv``) into
+    ``out_dir`` (default: next to the CSV).  Returns the PNG paths."""
+    source = Path(source)
+    csv_path = source / "history.csv" if source.is_dir() else source
+    hist = read_history(csv_path)
+    out_dir = Path(out_dir) if out_dir is not None else csv_path.parent
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        status = read_status(csv_path.parent)
+    except (OSError, ValueError):
+        status = {}
+    stopped = status.get("status", "completed") not in ("completed", "running")
+    title = status.get("title") or ""
+    note = (f"stopped ({status['status']}) after increment "
+            f"{int(hist['increment'][-1])}") if stopped else ""
+
+    nodes = _moving_nodes(hist)
+    fig = _figure()
+    ax = fig.add_subplot()
+    for lab in nodes:
+        ax.plot(_magnitude(hist, lab, "u"), _magnitude(hist, lab, "R"),
+                ".-", ms=3, lw=1.2, label=lab)
+    ax.set_xlabel("displacement |u| of " + (nodes[0] if len(nodes) == 1
+                                             else "each prescribed node"))
+    ax.set_ylabel("reaction force |R|")
+    ax.grid(True, alpha=0.3)
+    if len(nodes) > 1:
+        ax.legend(title="node")
+    ax.set_title("\n".join(s for s in (title, note) if s) or "force–displacement",
+                 fontsize=10)
+    paths = [out_dir / "force-displacement.png"]
+    fig.savefig(paths[0], dpi=dpi)
+
+    lp_cols = [c for c in hist if c.endswith(".l_p")]
+    if lp_cols:
+        fig = _figure()
+        ax = fig.add_subplot()
+        u = _magnitude(hist, nodes[0], "u")
+        for c in lp_cols:
+            ax.plot(u, hist[c], lw=1.2, label=c[:-len(".l_p")])
+        ax.set_xlabel(f"displacement |u| of {nodes[0]}")
+        ax.set_ylabel("peel length $l_p$")
+        ax.grid(True, alpha=0.3)
+        if len(lp_cols) <= 12:
+            ax.legend(title="strip", fontsize=8)
+        ax.set_title("\n".join(s for s in (title, note) if s) or "peel lengths",
+                     fontsize=10)
+        paths.append(out_dir / "peel-lengths.png")
+        fig.savefig(paths[1], dpi=dpi)
+    return paths

@@ -1,0 +1,166 @@
+"""ParaView output: the .vtu/.pvd series read back with meshio and pyvista
+holds exactly the result object's arrays."""
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pytest
+
+import skfem_peel as sp
+from scenes import double_peel, stalk_network
+from skfem_peel.result import STATE_NAMES
+from skfem_peel.vtk import write_vtk
+
+CELL_INT = ("cell_kind", "strip_id", "segment_id", "peel_id", "state", "peeled")
+CELL_FLOAT = ("axial_force", "cauchy_stress", "elastic_stretch", "peel_length",
+              "peel_function")
+
+
+@pytest.fixture(scope="module")
+def network():
+    """Stalk + three arms (ordinary strip, free junction, 2 segments each)."""
+    scene, top, j = stalk_network(segments=2)
+    res = sp.solve(scene, increments=6)
+    assert res.ok and np.all(res.peel_length[-1] > 0)
+    return res, top, j
+
+
+def _expected_cells(res, k):
+    """Cell arrays built independently from the result, in file order:
+    elements, peeled parts, attachment points, fronts."""
+    m = res.model
+    pe = m.peel_elem
+    lp = res.peel_length[k]
+    lp_el = np.zeros(m.nelems)
+    lp_el[pe] = lp
+    phi_el = np.full(m.nelems, np.nan)
+    phi_el[pe] = res.phi[k]
+
+    def cat(el, peel):
+        return np.concatenate([el, peel, peel, peel])
+    st = res.element_state[k]
+    return {
+        "cell_kind": np.repeat([0, 1, 2, 3], [m.nelems, m.npeel, m.npeel, m.npeel]),
+        "strip_id": cat(m.elem_strip, m.peel_strip),
+        "segment_id": cat(m.elem_segment, m.elem_segment[pe]),
+        "peel_id": cat(np.where(np.isin(np.arange(m.nelems), pe),
+                                np.searchsorted(pe, np.arange(m.nelems)), -1),
+                       np.arange(m.npeel)),
+        "axial_force": cat(res.axial_force[k], res.axial_force[k, pe]),
+        "cauchy_stress": cat(res.cauchy_stress[k], res.cauchy_stress[k, pe]),
+        "elastic_stretch": cat(res.elastic_stretch[k], res.elastic_stretch[k, pe]),
+        "peel_length": cat(lp_el, lp),
+        "peel_function": cat(phi_el, res.phi[k]),
+        "state": cat(st, st[pe]),
+        "peeled": np.repeat([0, 1, 0, 0], [m.nelems, m.npeel, m.npeel, m.npeel]),
+    }
+
+
+def test_vtu_files_read_back_with_meshio(network, tmp_path):
+    import meshio
+
+    res, top, j = network
+    m = res.model
+    pvd = write_vtk(res, tmp_path / "out" / "run")
+    assert pvd == tmp_path / "out" / "run.pvd"
+    nn, npl = m.nnodes, m.npeel
+    x_all = res.positions
+    for k in range(res.n_increments + 1):
+        back = meshio.read(tmp_path / "out" / f"run_{k:04d}.vtu")
+        x = x_all[k]
+        # points: nodes, inner ends of the peeled parts, reference fronts
+        assert back.points.shape == (nn + 2 * npl, 3)
+        np.testing.assert_allclose(back.points[:nn], x.T, rtol=0, atol=0)
+        np.testing.assert_array_equal(back.points[nn + npl:], m.X_e.T)
+        # cells: lines (elements then peeled parts), vertices (attachments, fronts)
+        assert [c.type for c in back.cells] == ["line", "vertex"]
+        lines, verts = back.cells[0].data, back.cells[1].data[:, 0]
+        np.testing.assert_array_equal(lines[:m.nelems], m.t.T)
+        np.testing.assert_array_equal(lines[m.nelems:, 0], m.front_node)
+        np.testing.assert_array_equal(verts[npl:], m.front_node)
+        # current fronts sit at X_e + l_p n_p (eq. 1)
+        np.testing.assert_allclose(back.points[verts[npl:]],
+                                   (m.X_e + res.peel_length[k] * m.n_p).T, atol=1e-12)
+        np.testing.assert_array_equal(back.points[verts[:npl]], m.X_e.T)
+        # the peeled part: l_p / l* of the peel segment's current length, on it
+        seg = x[:, m.t[0, m.peel_elem]] - x[:, m.front_node]
+        lp = res.peel_length[k]
+        frac = lp / (m.l0[m.peel_elem] + lp)
+        p_len = np.linalg.norm(back.points[lines[m.nelems:, 1]]
+                               - back.points[lines[m.nelems:, 0]], axis=1)
+        np.testing.assert_allclose(p_len, frac * np.linalg.norm(seg, axis=0),
+                                   rtol=1e-12, atol=1e-12)
+        if k > 0:
+            assert np.all(p_len > 0)
+        # cell data
+        cd = {key: np.concatenate(v) for key, v in back.cell_data.items()}
+        for key, val in _expected_cells(res, k).items():
+            assert cd[key].shape == (m.nelems + 3 * npl,), key
+            np.testing.assert_array_equal(cd[key], val, err_msg=key)
+        for key in CELL_INT:
+            assert cd[key].dtype == np.int32, key
+        for key in CELL_FLOAT:
+            assert cd[key].dtype == np.float64, key
+        # point data: displacement, reaction at prescribed nodes only
+        u = back.point_data["displacement"]
+        assert u.shape == (nn + 2 * npl, 3)
+        np.testing.assert_allclose(u[:nn], (x - m.X).T, atol=1e-12)
+        np.testing.assert_allclose(u[top], res.displacement(top)[k], atol=1e-12)
+        R = back.point_data["reaction_force"]
+        np.testing.assert_allclose(R[top], res.reaction(top)[k], rtol=1e-12, atol=1e-14)
+        assert np.all(R[np.arange(len(R)) != top] == 0)
+        assert back.point_data["prescribed"].tolist() == [int(i == top) for i in range(len(R))]
+        # field data
+        fd = back.field_data
+        assert fd["increment"].ravel().tolist() == [k]
+        assert fd["load_parameter"].ravel()[0] == res.t[k]
+        assert fd["load_displacement"].ravel()[0] == pytest.approx(
+            np.linalg.norm(res.displacement(top)[k]), rel=1e-14, abs=1e-14)
+        assert fd["load_reaction"].ravel()[0] == pytest.approx(
+            np.linalg.norm(res.reaction(top)[k]), rel=1e-12, abs=1e-14)
+        np.testing.assert_array_equal(fd["substrate_normal"].ravel(), [0, 0, 1.0])
+    # the state codes are the documented ones; the peel segments peeled
+    assert set(np.unique(res.element_state)) <= set(range(len(STATE_NAMES)))
+    assert np.any(res.element_state == STATE_NAMES.index("peeling"))
+
+
+def test_pvd_series_opens_in_pyvista(network, tmp_path):
+    import pyvista as pv
+
+    res, top, j = network
+    m = res.model
+    pvd = write_vtk(res, tmp_path / "run")
+    entries = ET.parse(pvd).getroot().findall("./Collection/DataSet")
+    assert [float(e.attrib["timestep"]) for e in entries] == res.t.tolist()
+    reader = pv.get_reader(str(pvd))
+    assert reader.number_time_points == res.n_increments + 1
+    np.testing.assert_array_equal(reader.time_values, res.t)
+    for k in (0, 3, res.n_increments):
+        reader.set_active_time_point(k)
+        block = reader.read()
+        grid = block[0] if isinstance(block, pv.MultiBlock) else block
+        assert grid.n_points == m.nnodes + 2 * m.npeel
+        assert grid.n_cells == m.nelems + 3 * m.npeel
+        np.testing.assert_allclose(grid.points[:m.nnodes], res.positions[k].T)
+        exp = _expected_cells(res, k)
+        for key in CELL_INT + CELL_FLOAT:
+            got = np.asarray(grid.cell_data[key])
+            assert got.shape == (grid.n_cells,), key
+            np.testing.assert_array_equal(got, exp[key], err_msg=key)
+        assert grid.point_data["displacement"].shape == (grid.n_points, 3)
+        np.testing.assert_allclose(grid.point_data["reaction_force"][top],
+                                   res.reaction(top)[k], rtol=1e-12, atol=1e-14)
+        assert float(np.ravel(grid.field_data["load_parameter"])[0]) == res.t[k]
+
+
+def test_chosen_increments_and_refusals(tmp_path):
+    scene = double_peel("III")[0]
+    res = sp.solve(scene, increments=4)
+    pvd = write_vtk(res, tmp_path / "sel.pvd", increments=[0, -1, 2])
+    files = [e.attrib["file"] for e in ET.parse(pvd).getroot().iter("DataSet")]
+    assert files == ["sel_0000.vtu", "sel_0002.vtu", "sel_0004.vtu"]
+    assert sorted(p.name for p in tmp_path.glob("*.vtu")) == files
+    with pytest.raises(ValueError, match="out of range"):
+        write_vtk(res, tmp_path / "bad", increments=[5])
+    light = sp.solve(scene, increments=2, store="history")
+    with pytest.raises(ValueError, match="store='full'"):
+        write_vtk(light, tmp_path / "light")
