@@ -10,8 +10,8 @@ on the segment touching the substrate),
     N = A tau / lambda_e               (eq. 2, axial force)
 
 Internal nodal forces are ``-N n`` at the start and ``+N n`` at the end
-(``n`` the unit vector from start to end).  Tension only: with
-``slack=True`` a member with ``lambda_e < 1`` carries nothing.
+(``n`` the unit vector from start to end).  Tension only: members marked
+``off`` (slack or detached) carry nothing.
 """
 import numpy as np
 
@@ -20,13 +20,13 @@ from .peel import front_kinematics
 EYE = np.eye(3)[:, :, None]
 
 
-def member_state(x, t, l0, EA, l_p_elem, slack=False, dead=None):
+def member_state(x, t, l0, EA, l_p_elem, off=None):
     """Length, direction, stretches and axial force of every element.
 
-    ``dead`` (bool mask or None) marks elements that carry nothing (detached
-    strips): their force and stiffness are zero and ``lambda_e`` reads 1.
-    Returns a dict with ``l, n, l_star, lam_e, N, dN_dl`` (arrays over
-    elements, ``n`` shaped ``(3, nelems)``).
+    ``off`` (bool mask or None) marks elements that carry nothing (slack or
+    detached strips): their force and stiffness are zero.  Returns a dict with
+    ``l, n, l_star, lam_e, N, dN_dl`` (arrays over elements, ``n`` shaped
+    ``(3, nelems)``).
     """
     d = x[:, t[1]] - x[:, t[0]]
     l = np.sqrt(np.einsum('ij,ij->j', d, d))
@@ -36,14 +36,9 @@ def member_state(x, t, l0, EA, l_p_elem, slack=False, dead=None):
     eps = np.log(lam_e)
     N = EA * eps / lam_e                                   # A tau / lambda_e
     dN_dl = EA * (1.0 - eps) / (lam_e ** 2 * l_star)       # dN/dl at fixed l*
-    if slack:
-        loose = lam_e < 1.0
-        N = np.where(loose, 0.0, N)
-        dN_dl = np.where(loose, 0.0, dN_dl)
-    if dead is not None:
-        N = np.where(dead, 0.0, N)
-        dN_dl = np.where(dead, 0.0, dN_dl)
-        lam_e = np.where(dead, 1.0, lam_e)
+    if off is not None:
+        N = np.where(off, 0.0, N)
+        dN_dl = np.where(off, 0.0, dN_dl)
     return dict(l=l, n=n, l_star=l_star, lam_e=lam_e, N=N, dN_dl=dN_dl)
 
 
@@ -60,19 +55,20 @@ def internal_forces(ms, t, nnodes):
 def tangent_blocks(ms, N_floor):
     """3x3 element stiffness ``k`` (the element matrix is [[k, -k], [-k, k]]).
 
-    ``k = dN/dl n n^T + N/l (I - n n^T)``.  The geometric term uses
-    ``max(N, N_floor)``: a tangent-only regularization that keeps unloaded
-    (zero-force) members from making the system singular sideways; it does not
-    change the residual, so converged states are exact.
+    ``k = dN/dl n n^T + N/l (I - n n^T)``.  Both terms are floored at
+    ``N_floor / l``: a tangent-only regularization that keeps unloaded
+    (zero-force) and slack members from making the system singular; it does
+    not change the residual, so converged states are exact.
     """
     n = ms["n"]
     nn = n[:, None, :] * n[None, :, :]
-    geo = np.maximum(ms["N"], N_floor) / ms["l"]
-    return ms["dN_dl"] * nn + geo * (EYE - nn)
+    floor = N_floor / ms["l"]
+    geo = np.maximum(ms["N"] / ms["l"], floor)
+    ax = np.maximum(ms["dN_dl"], floor)
+    return ax * nn + geo * (EYE - nn)
 
 
-def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
-                            slack=False):
+def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active):
     """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
 
     With the front moving, ``l_p`` depends on the junction position through
@@ -93,9 +89,6 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
     eps = np.log(lam_e)
     N = ea * eps / lam_e
     dN_dlam = ea * (1.0 - eps) / lam_e ** 2
-    if slack:
-        dN_dlam = np.where(lam_e < 1.0, 0.0, dN_dlam)
-        N = np.where(lam_e < 1.0, 0.0, N)
     _, f_lam, f_c = phi_fn(lam_e, c, ea, Jb[idx])
     dJ = dJb[idx]
     q = n_p[sl] - c * n                            # (I - n n^T) n_p

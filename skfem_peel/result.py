@@ -30,12 +30,15 @@ class Result:
         self._xp, self._Rp = [], []
         self.newton_iterations, self.residuals, self.cutbacks = [], [], []
         self._detached, self.events, self.mechanisms = [], [], []
+        self._slack = []
         self._adhesion = model.adhesion
 
     # -- filled by the solver ------------------------------------------------
     def _append(self, state, ev, stats, cuts, mechanism_nodes):
         self._t.append(state.t)
         self._detached.append(state.detached.copy())
+        if self.store == "full":
+            self._slack.append(state.slack.copy())
         self.events.extend(stats.events)
         self.mechanisms.append(mechanism_nodes)
         self._lp.append(state.l_p.copy())
@@ -112,11 +115,12 @@ class Result:
     def element_state(self):
         """State code of every element, ``(n+1, nelems)`` int8, names in
         :data:`STATE_NAMES`: elastic, peeling (its front advanced in that
-        increment), slack (``lambda_e < 1``, carries nothing), detached."""
+        increment), slack (shorter than stress-free: carries nothing),
+        detached (the strip came off the substrate completely)."""
         m = self.model
         lam = self.elastic_stretch
         st = np.zeros(lam.shape, dtype=np.int8)
-        st[lam < 1.0 - 1e-12] = SLACK
+        st[self.slack] = SLACK
         lp = self.peel_length
         adv = np.zeros_like(lp, dtype=bool)
         adv[1:] = lp[1:] > lp[:-1]
@@ -126,6 +130,12 @@ class Result:
         rows, cols = np.nonzero(det)
         st[rows, m.peel_elem[cols]] = DETACHED
         return st
+
+    @property
+    def slack(self):
+        """Members that carry nothing because they went slack, ``(n+1, nelems)``."""
+        self._need_full()
+        return np.array(self._slack).reshape(len(self._t), self.model.nelems)
 
     @property
     def detached(self):
@@ -213,8 +223,7 @@ class Result:
         lp_elem[:, m.peel_elem] = lp
         l_star = m.l0 + lp_elem
         dens = 0.5 * m.E * m.A * np.log(lam) ** 2
-        if self.tension_only == "slack":
-            dens = np.where(lam < 1.0, 0.0, dens)        # slack: no energy
+        dens = np.where(self.slack, 0.0, dens)            # slack: no energy
         stored = np.sum(dens * l_star, axis=1)
         stored_paper = np.sum(dens * l_star * lam, axis=1)
         adhesion = np.sum(self._adhesion.energy(lp), axis=1)

@@ -28,9 +28,14 @@ class State:
     x: np.ndarray            # (3, nnodes) current positions (fronts included)
     l_p: np.ndarray          # (npeel,) peel lengths
     detached: np.ndarray     # (npeel,) strips that have come off completely
+    slack: np.ndarray        # (nelems,) members treated as slack (carry nothing)
 
-    def copy(self):
-        return State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy())
+    def copy(self, **kw):
+        new = State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy(),
+                    self.slack.copy())
+        for k, v in kw.items():
+            setattr(new, k, v)
+        return new
 
 
 @dataclass
@@ -73,15 +78,26 @@ class Problem:
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
+        # axial stiffness scale at each free DOF (for Levenberg-Marquardt damping)
+        k_ax = self.EA / m.l0
+        d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)
+                  + np.bincount(m.t[1], k_ax, minlength=m.nnodes))
+        self.D = d_node[self.free_node]
 
-    def evaluate(self, x, l_p_n, detached):
-        """Return map at fixed junctions, then forces (fronts moved in ``x``)."""
+    def evaluate(self, x, state):
+        """Return map at fixed junctions, then forces (fronts moved in ``x``).
+
+        Uses ``state.l_p`` as the converged peel lengths ``l_p_n`` and the
+        state's detached/slack sets.
+        """
         m = self.model
         npeel = m.npeel
+        l_p_n, detached, slack = state.l_p, state.detached, state.slack
         l_p = l_p_n.copy()
         active = np.zeros(npeel, bool)
         moving = np.zeros(npeel, bool)
-        att = self.all_p if not detached.any() else np.nonzero(~detached)[0]
+        frozen = detached | slack[m.peel_elem]
+        att = self.all_p if not frozen.any() else np.nonzero(~frozen)[0]
         if att.size:
             full = att.size == npeel
             sel = (lambda a: a) if full else (lambda a: a[..., att])
@@ -92,15 +108,17 @@ class Problem:
         x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
         lp_elem = np.zeros(m.nelems)
         lp_elem[m.peel_elem] = l_p
-        dead = None
+        off = None
+        if detached.any() or slack.any():
+            off = slack.copy()
+            off[m.peel_elem[detached]] = True
+        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, off)
         if detached.any():
-            dead = np.zeros(m.nelems, bool)
-            dead[m.peel_elem[detached]] = True
-        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, self.slack, dead)
+            ms["lam_e"][m.peel_elem[detached]] = 1.0      # unstressed, hanging free
         lam = ms["lam_e"][m.peel_elem]
         c = np.einsum('ij,ij->j', m.n_p, ms["n"][:, m.peel_elem])
         Jb, _ = m.adhesion.Jb(self.all_p, l_p)
-        phi = np.where(detached, 0.0, self.phi_fn(lam, c, self.EA_p, Jb)[0])
+        phi = np.where(frozen, 0.0, self.phi_fn(lam, c, self.EA_p, Jb)[0])
         R = internal_forces(ms, m.t, m.nnodes)
         return Evaluation(l_p, active, moving, phi, ms, R)
 
@@ -115,7 +133,7 @@ class Problem:
             Jb, dJb = m.adhesion.Jb(self.all_p, ev.l_p)
             corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
                                            ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
-                                           ev.moving, self.slack)
+                                           ev.moving)
         return self.pattern.matrix(k, corr, m.peel_elem)
 
     def place_prescribed(self, x, tau):
@@ -146,21 +164,37 @@ def _dof_comp_node(dof, dofs):
     return lookup[dofs, 0], lookup[dofs, 1]
 
 
-def newton(problem, state, tau, tol, max_iter, max_step):
+def newton(problem, state, tau, cfg, x0=None):
     """Solve the increment ending at path parameter ``tau`` from ``state``.
 
+    Newton on the free DOFs with a backtracking line search.  With
+    ``damping`` a Levenberg-Marquardt term ``mu D`` (``D`` the axial stiffness
+    ``sum EA/l0`` at each DOF) is added to the tangent when a step fails to
+    lower the residual, is cut by ``max_step`` or meets a singular tangent
+    (unloaded or slack members, near-mechanisms at a flat start); ``mu``
+    shrinks by 10 after each full step and is 0 near convergence, so the
+    converged state is exact and convergence is quadratic again.
+
+    ``cfg`` carries ``tol``, ``max_iter``, ``max_step`` and ``damping``;
+    ``x0`` is an optional initial guess for the positions (default: those of
+    ``state``, the last converged increment, as in Table 1).
     Returns the new state, its evaluation and the Newton statistics, or
     raises :class:`SolveError` (status "diverged", "singular", "nan").
     """
-    x = state.x.copy()
+    from scipy.sparse import diags
+
+    tol, max_iter, max_step, damping = cfg.tol, cfg.max_iter, cfg.max_step, cfg.damping
+    x = (state.x if x0 is None else x0).copy()
     problem.place_prescribed(x, tau)
-    ev = problem.evaluate(x, state.l_p, state.detached)
+    ev = problem.evaluate(x, state)
     if problem.pattern is None:              # every junction prescribed
-        return State(tau, x, ev.l_p, state.detached.copy()), ev, NewtonStats(0, [0.0])
+        return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(0, [0.0])
     r = problem.residual(ev)
     res = float(np.linalg.norm(r))
     residuals = [res]
     it = 0
+    mu = 0.0
+    MU_MIN, MU_MAX = 1e-8, 1e3
     while not res <= tol:
         if not np.isfinite(res):
             raise SolveError("non-finite residual", status="nan")
@@ -168,32 +202,47 @@ def newton(problem, state, tau, tol, max_iter, max_step):
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
                              f"(residual {res:.3e} > tol {tol:g})", status="diverged")
         K = problem.tangent(x, ev)
-        try:
-            du = solve_linear(K, -r)
-        except SolveError as exc:
-            raise SolveError(f"{exc} at {_weakest(problem, K)}", status="singular") from None
-        big = np.max(np.abs(du))
-        if big > max_step:
-            du *= max_step / big
-        # backtracking: accept the first step that lowers the residual norm
-        best = None
-        for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
-            xt = x.copy()
-            xt[problem.free_comp, problem.free_node] += alpha * du
-            evt = problem.evaluate(xt, state.l_p, state.detached)
-            rt = problem.residual(evt)
-            rest = float(np.linalg.norm(rt))
-            if np.isfinite(rest) and (best is None or rest < best[0]):
-                best = (rest, xt, evt, rt)
-            if np.isfinite(rest) and rest < res:
+        while True:
+            Kmu = K + diags(mu * problem.D) if mu > 0 else K
+            try:
+                du = solve_linear(Kmu, -r)
+            except SolveError as exc:
+                if not damping or mu >= MU_MAX:
+                    raise SolveError(f"{exc} at {_weakest(problem, K)}",
+                                     status="singular") from None
+                mu = max(10 * mu, MU_MIN)
+                continue
+            big = np.max(np.abs(du))
+            clipped = big > max_step
+            if clipped:
+                du *= max_step / big
+            best = None
+            for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
+                xt = x.copy()
+                xt[problem.free_comp, problem.free_node] += alpha * du
+                evt = problem.evaluate(xt, state)
+                rt = problem.residual(evt)
+                rest = float(np.linalg.norm(rt))
+                if np.isfinite(rest) and (best is None or rest < best[0]):
+                    best = (rest, xt, evt, rt, alpha)
+                if np.isfinite(rest) and rest < res:
+                    break
+            good = best is not None and best[0] < res
+            if not damping or (good and best[4] == 1.0 and not clipped) or mu >= MU_MAX:
+                if damping and good and best[4] == 1.0 and not clipped:
+                    mu = 0.0 if mu <= MU_MIN else mu / 10
                 break
+            if good:                         # progress, but a poor model: damp more
+                mu = max(10 * mu, MU_MIN)
+                break
+            mu = max(10 * mu, MU_MIN)
         if best is None:
             raise SolveError("non-finite residual after every line-search step",
                              status="nan")
-        res, x, ev, r = best
+        res, x, ev, r = best[:4]
         residuals.append(res)
         it += 1
-    return State(tau, x, ev.l_p, state.detached.copy()), ev, NewtonStats(it, residuals)
+    return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(it, residuals)
 
 
 def _weakest(problem, K):
@@ -212,17 +261,43 @@ def _compressed(problem, ev):
     return None
 
 
-class _Settings:
-    def __init__(self, tol, max_iter, max_step, max_cutbacks):
-        self.tol, self.max_iter, self.max_step = tol, max_iter, max_step
-        self.max_cutbacks = max_cutbacks
+@dataclass
+class Settings:
+    """Newton settings of a solve."""
+    tol: float = 1e-8
+    max_iter: int = 25
+    max_step: float = np.inf
+    damping: bool = True
+
+
+def _solve_step(problem, state, tau, cfg):
+    """One Newton solve to ``tau``; in slack mode, wrapped in an active-set
+    loop on the slack members (smooth Newton solves with the set fixed:
+    compressed members join it, members stretched again leave it)."""
+    s, ev, st = newton(problem, state, tau, cfg)
+    if not problem.slack:
+        return s, ev, st
+    iters, residuals = st.iterations, list(st.residuals)
+    for _ in range(50):
+        lam = ev.ms["lam_e"]
+        alive = np.ones(lam.size, bool)
+        alive[problem.model.peel_elem[s.detached]] = False
+        joins = ~s.slack & alive & (lam < 1.0 - 1e-12)
+        leaves = s.slack & (lam > 1.0 + 1e-12)
+        if not (joins.any() or leaves.any()):
+            return s, ev, NewtonStats(iters, residuals)
+        trial = state.copy(slack=(s.slack | joins) & ~leaves)
+        s, ev, st = newton(problem, trial, tau, cfg, x0=s.x)
+        iters += st.iterations
+        residuals += st.residuals
+    raise SolveError("the set of slack members does not settle", status="diverged")
 
 
 def _advance(problem, state, tau, cfg, depth):
     """Reach ``tau`` from ``state``: halve the step on failure, stop at
     detachment events.  Returns (state, evaluation, stats, cutbacks)."""
     try:
-        s, ev, st = newton(problem, state, tau, cfg.tol, cfg.max_iter, cfg.max_step)
+        s, ev, st = _solve_step(problem, state, tau, cfg)
         cuts = 0
     except SolveError:
         if depth <= 0:
@@ -263,7 +338,7 @@ def _detach(problem, state, s_end, tau, cfg):
         tc = (ta * hb - tb * ha) / (hb - ha)
         if not ta < tc < tb:
             tc = 0.5 * (ta + tb)
-        sc, _, st = newton(problem, state, tc, cfg.tol, cfg.max_iter, cfg.max_step)
+        sc, _, st = _solve_step(problem, state, tc, cfg)
         iters += st.iterations
         residuals += st.residuals
         hc = float(np.max(problem.overshoot(sc)))
@@ -292,14 +367,13 @@ def _detach(problem, state, s_end, tau, cfg):
                    t=float(sb.t), displacement=None if u is None else u.copy())
               for i in going]
     # re-equilibrate at the same load without the detached strips
-    after, _, st = newton(problem, new, sb.t, cfg.tol, cfg.max_iter, cfg.max_step)
-    after.detached = new.detached.copy()
+    after, _, st = _solve_step(problem, new, sb.t, cfg)
     return after, NewtonStats(iters + st.iterations, residuals + st.residuals, events)
 
 
 def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
           max_cutbacks=8, tension_only="stop", regularization=1e-8,
-          max_step=None, store="full", callback=None):
+          damping=True, max_step=None, store="full", callback=None):
     """Solve the displacement-controlled peeling problem of ``scene``.
 
     Parameters
@@ -325,6 +399,9 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         Floor of the geometric stiffness, as a fraction of ``E A``, used only
         in the tangent (unloaded members at the flat start); the residual is
         exact, so converged states do not depend on it.
+    damping
+        Levenberg-Marquardt damping of steps that do not lower the residual
+        (see :func:`newton`); it vanishes near convergence.
     max_step
         Largest nodal move of one Newton correction (default: the longest
         element), a guard against wild first iterations.
@@ -347,9 +424,10 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     problem = Problem(model, formulation, tension_only, regularization)
     if max_step is None:
         max_step = float(np.max(model.l0))
-    cfg = _Settings(tol, max_iter, max_step, max_cutbacks)
-    state = State(0.0, model.X.copy(), np.zeros(model.npeel), np.zeros(model.npeel, bool))
-    ev0 = problem.evaluate(state.x, state.l_p, state.detached)
+    cfg = Settings(tol, max_iter, max_step, damping)
+    state = State(0.0, model.X.copy(), np.zeros(model.npeel),
+                  np.zeros(model.npeel, bool), np.zeros(model.nelems, bool))
+    ev0 = problem.evaluate(state.x, state)
     result = Result(model, problem, store)
     result._append(state, ev0, NewtonStats(0, [0.0]), 0, np.zeros(0, np.int64))
     taus = np.linspace(0.0, model.t_end, n_inc + 1)

@@ -183,7 +183,7 @@ def test_singular_tangent_reported_with_node():
     s.add_strip(m, b, E=1, A=1)
     s.fix(a)
     s.fix(b)
-    res = sp.solve(s, increments=5, regularization=0.0, max_cutbacks=0)
+    res = sp.solve(s, increments=5, regularization=0.0, damping=False, max_cutbacks=0)
     assert res.status == "singular"
     assert "node 3 'middle'" in res.message and res.message.startswith("increment 1")
     assert res.n_increments == 0
