@@ -55,6 +55,24 @@ class Result:
         self.residuals.append(np.array(stats.residuals))
         self.cutbacks.append(cuts)
 
+    def write_vtk(self, path_prefix, increments=None):
+        """ParaView series (``.vtu`` per increment + ``.pvd``); see
+        :func:`skfem_peel.vtk.write_vtk`.  Returns the ``.pvd`` path."""
+        from .vtk import write_vtk
+
+        return write_vtk(self, path_prefix, increments=increments)
+
+    @property
+    def prescribed_nodes(self):
+        """Ids of the nodes with at least one prescribed component."""
+        return self._presc_nodes.copy()
+
+    @property
+    def reactions(self):
+        """Forces at the prescribed nodes, ``(n+1, 3, n_prescribed)`` (columns in
+        the order of :attr:`prescribed_nodes`)."""
+        return np.array(self._Rp).reshape(len(self._t), 3, self._presc_nodes.size)
+
     def _stop(self, status, message, increment):
         self.status, self.message, self.failed_increment = status, message, increment
 

@@ -54,6 +54,7 @@ class NewtonStats:
     iterations: int
     residuals: list
     events: list = field(default_factory=list)
+    cutbacks: int = 0
 
 
 class Problem:
@@ -446,6 +447,7 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
             break
         for e in stats.events:
             e["increment"] = n
+        stats.cutbacks = cuts
         result._append(state, ev, stats, cuts, problem.mechanism_nodes(ev))
         if callback is not None:
             callback(n, state, ev, stats)
