@@ -61,11 +61,14 @@ def tangent_blocks(ms, N_floor):
     not change the residual, so converged states are exact.
     """
     n = ms["n"]
-    nn = n[:, None, :] * n[None, :, :]
     floor = N_floor / ms["l"]
     geo = np.maximum(ms["N"] / ms["l"], floor)
     ax = np.maximum(ms["dN_dl"], floor)
-    return ax * nn + geo * (EYE - nn)
+    k = (ax - geo) * n[:, None, :] * n[None, :, :]          # (ax - geo) n n^T
+    k[0, 0] += geo
+    k[1, 1] += geo
+    k[2, 2] += geo
+    return k
 
 
 def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active):

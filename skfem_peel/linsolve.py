@@ -1,12 +1,97 @@
-"""Sparse direct solves for the Newton corrections (scipy.sparse's SuperLU)."""
+"""Sparse direct solves for the Newton corrections.
+
+Backends (``solve(..., linear_solver=...)``):
+
+* ``"superlu"`` — scipy's SuperLU (``splu``, COLAMD ordering): always there,
+  handles non-symmetric and indefinite tangents.
+* ``"qdldl"`` — the QDLDL LDL^T factorization (pip package ``qdldl``, the
+  ``fast`` extra), which keeps its symbolic analysis across Newton iterations
+  and is several times faster on trees.  LDL^T without pivoting is only trusted
+  when every pivot of ``D`` is positive (a positive definite tangent); a
+  tangent that is not (slack or peeling members near a limit point, a
+  mechanism) falls back to SuperLU and is counted.  The paper's formulation
+  gives a slightly non-symmetric tangent at moving fronts (eq. 26): QDLDL then
+  factors its symmetric part and GMRES, preconditioned with it, solves the
+  true system; an inaccurate answer falls back to SuperLU too.
+* ``"auto"`` (default) — QDLDL when it is installed, else SuperLU.
+"""
 import numpy as np
 from scipy.sparse.linalg import splu
 
 from .errors import SolveError
 
 
-def solve_linear(K, rhs):
-    """Solve ``K du = rhs``; a singular ``K`` raises :class:`SolveError`."""
+def _have_qdldl():
+    try:
+        import qdldl  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class LinearSolver:
+    """Factorize-and-solve with a fixed sparsity pattern (one per solve)."""
+
+    def __init__(self, backend="auto", pattern=None):
+        if backend not in ("auto", "superlu", "qdldl"):
+            raise ValueError(f"unknown linear solver {backend!r}; choose 'auto', "
+                             "'superlu' or 'qdldl'")
+        if backend == "qdldl" and not _have_qdldl():
+            raise ValueError("linear_solver='qdldl' needs the qdldl package "
+                             "(pip install qdldl, or the 'fast' extra)")
+        self.backend = "qdldl" if backend == "auto" and _have_qdldl() else (
+            "superlu" if backend == "auto" else backend)
+        self._qd = None
+        self.pattern = pattern      # assembly.Pattern, for the symmetric part
+        self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
+        self.calls = 0
+
+    def solve(self, K, rhs, symmetric=False):
+        """Solve ``K du = rhs``; a singular ``K`` raises :class:`SolveError`.
+
+        ``symmetric`` says that ``K`` is known to be symmetric (the caller knows
+        from the formulation); otherwise the QDLDL path uses GMRES.
+        """
+        self.calls += 1
+        if self.backend == "qdldl":
+            du = self._qdldl(K, rhs, symmetric)
+            if du is not None:
+                return du
+            self.fallbacks += 1
+        return _superlu(K, rhs)
+
+    def _qdldl(self, K, rhs, sym):
+        import qdldl
+
+        M = K if sym else (self.pattern.symmetric_part(K) if self.pattern is not None
+                           else 0.5 * (K + K.T))
+        try:
+            if self._qd is None:
+                self._qd = qdldl.Solver(M)
+            else:
+                self._qd.update(M)
+            D = self._qd.factors()[1]
+        except Exception:               # structurally singular, pattern change, ...
+            self._qd = None
+            return None
+        if not (np.all(np.isfinite(D)) and np.all(D > 0)):
+            return None                 # not positive definite: no LDL^T without pivoting
+        if sym:
+            du = self._qd.solve(rhs)
+        else:
+            from scipy.sparse.linalg import LinearOperator, gmres
+
+            prec = LinearOperator(K.shape, matvec=self._qd.solve, dtype=float)
+            du, info = gmres(K, rhs, M=prec, rtol=1e-13, atol=0.0, restart=30, maxiter=5)
+            if info != 0:
+                return None
+        res = np.linalg.norm(K @ du - rhs)
+        if not np.isfinite(res) or res > 1e-10 * max(np.linalg.norm(rhs), 1e-300):
+            return None
+        return du
+
+
+def _superlu(K, rhs):
     try:
         lu = splu(K.tocsc(), permc_spec="COLAMD")
     except RuntimeError as exc:           # "Factor is exactly singular"
@@ -15,3 +100,4 @@ def solve_linear(K, rhs):
     if not np.all(np.isfinite(du)):
         raise SolveError("singular tangent (non-finite correction)", status="singular")
     return du
+

@@ -17,7 +17,7 @@ from .assembly import Pattern
 from .element import (internal_forces, member_state, peel_tangent_correction,
                       tangent_blocks)
 from .errors import SceneError, SolveError
-from .linsolve import solve_linear
+from .linsolve import LinearSolver
 from .peel import criterion, return_map
 
 
@@ -61,7 +61,7 @@ class Problem:
     """Precomputed data for solving one model (pattern, EA, adhesion, ...)."""
 
     def __init__(self, model, formulation="paper", tension_only="stop",
-                 regularization=1e-8):
+                 regularization=1e-8, linear_solver="auto"):
         if tension_only not in ("stop", "slack"):
             raise ValueError("tension_only must be 'stop' or 'slack'")
         self.model = m = model
@@ -79,6 +79,7 @@ class Problem:
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
+        self.linear = LinearSolver(linear_solver, self.pattern)
         # axial stiffness scale at each free DOF (for Levenberg-Marquardt damping)
         k_ax = self.EA / m.l0
         d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)
@@ -127,6 +128,8 @@ class Problem:
         return ev.R[self.free_comp, self.free_node]
 
     def tangent(self, x, ev):
+        """Reduced tangent ``K_ff`` and whether it is symmetric (it is, but for
+        moving fronts under the paper's criterion)."""
         m = self.model
         k = tangent_blocks(ev.ms, self.N_floor)
         corr = None
@@ -135,7 +138,8 @@ class Problem:
             corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
                                            ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
                                            ev.moving)
-        return self.pattern.matrix(k, corr, m.peel_elem)
+        symmetric = corr is None or self.formulation == "consistent"
+        return self.pattern.matrix(k, corr, m.peel_elem), symmetric
 
     def place_prescribed(self, x, tau):
         m = self.model
@@ -182,8 +186,6 @@ def newton(problem, state, tau, cfg, x0=None):
     Returns the new state, its evaluation and the Newton statistics, or
     raises :class:`SolveError` (status "diverged", "singular", "nan").
     """
-    from scipy.sparse import diags
-
     tol, max_iter, max_step, damping = cfg.tol, cfg.max_iter, cfg.max_step, cfg.damping
     x = (state.x if x0 is None else x0).copy()
     problem.place_prescribed(x, tau)
@@ -202,11 +204,11 @@ def newton(problem, state, tau, cfg, x0=None):
         if it >= max_iter:
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
                              f"(residual {res:.3e} > tol {tol:g})", status="diverged")
-        K = problem.tangent(x, ev)
+        K, symmetric = problem.tangent(x, ev)
         while True:
-            Kmu = K + diags(mu * problem.D) if mu > 0 else K
+            Kmu = problem.pattern.with_diagonal(K, mu * problem.D) if mu > 0 else K
             try:
-                du = solve_linear(Kmu, -r)
+                du = problem.linear.solve(Kmu, -r, symmetric)
             except SolveError as exc:
                 if not damping or mu >= MU_MAX:
                     raise SolveError(f"{exc} at {_weakest(problem, K)}",
@@ -374,7 +376,8 @@ def _detach(problem, state, s_end, tau, cfg):
 
 def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
           max_cutbacks=8, tension_only="stop", regularization=1e-8,
-          damping=True, max_step=None, store="full", callback=None):
+          damping=True, max_step=None, linear_solver="auto", store="full",
+          callback=None):
     """Solve the displacement-controlled peeling problem of ``scene``.
 
     Parameters
@@ -406,6 +409,9 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     max_step
         Largest nodal move of one Newton correction (default: the longest
         element), a guard against wild first iterations.
+    linear_solver
+        "auto" (QDLDL when installed, else SuperLU), "qdldl" or "superlu";
+        see :mod:`skfem_peel.linsolve`.
     store
         "full" keeps positions and member fields of every increment;
         "history" keeps only prescribed-node data, peel lengths and statistics.
@@ -422,7 +428,7 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
 
     model = scene.compile() if hasattr(scene, "compile") else scene
     n_inc = _positive_int(increments, "increments")
-    problem = Problem(model, formulation, tension_only, regularization)
+    problem = Problem(model, formulation, tension_only, regularization, linear_solver)
     if max_step is None:
         max_step = float(np.max(model.l0))
     cfg = Settings(tol, max_iter, max_step, damping)
