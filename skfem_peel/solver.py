@@ -29,10 +29,11 @@ class State:
     l_p: np.ndarray          # (npeel,) peel lengths
     detached: np.ndarray     # (npeel,) strips that have come off completely
     slack: np.ndarray        # (nelems,) members treated as slack (carry nothing)
+    velocity: np.ndarray = None  # dx/dt over the last increment (secant predictor)
 
     def copy(self, **kw):
         new = State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy(),
-                    self.slack.copy())
+                    self.slack.copy(), self.velocity)
         for k, v in kw.items():
             setattr(new, k, v)
         return new
@@ -73,7 +74,8 @@ class Problem:
         self.l0_p = m.l0[m.peel_elem]
         self.start_p = m.t[0, m.peel_elem]
         self.all_p = np.arange(m.npeel)
-        self.N_floor = regularization * self.EA
+        # a force far below any physical one, the same for every member
+        self.N_floor = regularization * float(np.min(self.EA))
         self.free = m.free_dofs
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
@@ -194,6 +196,16 @@ def newton(problem, state, tau, cfg, x0=None):
         return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(0, [0.0])
     r = problem.residual(ev)
     res = float(np.linalg.norm(r))
+    if x0 is None and state.velocity is not None and res > tol:
+        # secant predictor: continue the last increment's motion; keep it if
+        # it starts closer to equilibrium than the frozen junctions of Table 1
+        xp = state.x + state.velocity * (tau - state.t)
+        problem.place_prescribed(xp, tau)
+        evp = problem.evaluate(xp, state)
+        rp = problem.residual(evp)
+        resp = float(np.linalg.norm(rp))
+        if resp < res:
+            x, ev, r, res = xp, evp, rp, resp
     residuals = [res]
     it = 0
     mu = 0.0
@@ -231,14 +243,11 @@ def newton(problem, state, tau, cfg, x0=None):
                 if np.isfinite(rest) and rest < res:
                     break
             good = best is not None and best[0] < res
-            if not damping or (good and best[4] == 1.0 and not clipped) or mu >= MU_MAX:
-                if damping and good and best[4] == 1.0 and not clipped:
-                    mu = 0.0 if mu <= MU_MIN else mu / 10
+            if good or not damping or mu >= MU_MAX:
+                if good and best[4] == 1.0 and not clipped:
+                    mu = 0.0 if mu <= MU_MIN else mu / 10   # the model is good: trust it more
                 break
-            if good:                         # progress, but a poor model: damp more
-                mu = max(10 * mu, MU_MIN)
-                break
-            mu = max(10 * mu, MU_MIN)
+            mu = max(10 * mu, MU_MIN)               # no decrease: damp and retry
         if best is None:
             raise SolveError("non-finite residual after every line-search step",
                              status="nan")
@@ -255,11 +264,14 @@ def _weakest(problem, K):
     return problem.model.describe_dof(problem.free[i])
 
 
-def _compressed(problem, ev):
-    """Index of the most compressed element, or None (tension only)."""
-    lam = ev.ms["lam_e"]
-    el = int(np.argmin(lam))
-    if lam[el] < 1.0 - 1e-10:
+def _compressed(problem, ev, tol):
+    """Index of the most compressed element, or None (tension only).
+
+    A compressive force below the equilibrium tolerance is noise, not
+    compression."""
+    N = ev.ms["N"]
+    el = int(np.argmin(N))
+    if N[el] < -max(tol, 1e-12 * float(np.max(np.abs(N), initial=0.0))):
         return el
     return None
 
@@ -439,12 +451,14 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     result._append(state, ev0, NewtonStats(0, [0.0]), 0, np.zeros(0, np.int64))
     taus = np.linspace(0.0, model.t_end, n_inc + 1)
     for n in range(1, n_inc + 1):
+        previous = state
         try:
             state, ev, stats, cuts = _advance(problem, state, taus[n], cfg, max_cutbacks)
         except SolveError as exc:
             result._stop(exc.status, f"increment {n} (t = {taus[n]:.6g}): {exc}", n)
             break
-        el = None if problem.slack else _compressed(problem, ev)
+        state.velocity = (state.x - previous.x) / (state.t - previous.t)
+        el = None if problem.slack else _compressed(problem, ev, cfg.tol)
         if el is not None:
             result._stop("slack", f"increment {n} (t = {taus[n]:.6g}): "
                          f"{model.describe_elem(el)} went into compression "
