@@ -67,6 +67,9 @@ class Result:
         """Ids of the nodes with at least one prescribed component."""
         return self._presc_nodes.copy()
 
+    def _stacked_prescribed_positions(self):
+        return np.array(self._xp).reshape(len(self._t), 3, self._presc_nodes.size)
+
     @property
     def reactions(self):
         """Forces at the prescribed nodes, ``(n+1, 3, n_prescribed)`` (columns in
