@@ -34,9 +34,11 @@ def plot(rows, path):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    done = [r["peak_force"] for r in rows if r["status"] == "completed"]
+    bins = np.linspace(min(done) - 1e-3, max(done) + 1e-3, 40)
     for bc, color in (("I", "tab:blue"), ("II", "tab:orange")):
         F = [r["peak_force"] for r in rows if r["bc"] == bc and r["status"] == "completed"]
-        ax.hist(F, bins=20, alpha=0.6, color=color,
+        ax.hist(F, bins=bins, alpha=0.6, color=color,
                 label=f"BC {bc}: mean {np.mean(F):.4f}, sd {np.std(F):.4f} (n={len(F)})")
     for bc, color in (("I", "tab:blue"), ("II", "tab:orange")):
         r = run_one(staple_pin, dict(bc=bc, contrast=10.0), dict(increments=50))
