@@ -212,10 +212,14 @@ def newton(problem, state, tau, cfg, x0=None):
     MU_MIN, MU_MAX = 1e-8, 1e3
     while not res <= tol:
         if not np.isfinite(res):
-            raise SolveError("non-finite residual", status="nan")
+            bad = problem.free[int(np.nonzero(~np.isfinite(r))[0][0])]
+            raise SolveError(f"non-finite residual at iteration {it} "
+                             f"({problem.model.describe_dof(bad)})", status="nan")
         if it >= max_iter:
+            worst = problem.model.describe_dof(problem.free[int(np.argmax(np.abs(r)))])
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
-                             f"(residual {res:.3e} > tol {tol:g})", status="diverged")
+                             f"(residual {res:.3e} > tol {tol:g}; largest at {worst})",
+                             status="diverged")
         K, symmetric = problem.tangent(x, ev)
         while True:
             Kmu = problem.pattern.with_diagonal(K, mu * problem.D) if mu > 0 else K
