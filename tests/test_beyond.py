@@ -138,3 +138,25 @@ def test_profile_validation_and_stripes():
     p = stripes(2.0, 0.01, 0.05)
     v, _ = p.value_and_slope(np.array([0.5, 1.0, 1.5, 2.0, 3.2]))
     np.testing.assert_allclose(v, [0.01, 0.05, 0.05, 0.01, 0.05])
+
+
+def test_staple_pin_detaches_pair_by_pair_until_force_is_zero():
+    from skfem_peel.build import staple_pin
+
+    scene, info = staple_pin(contrast=10.0, bc="I", bonded_length=5.0)
+    res = sp.solve(scene, increments=100, tension_only="slack")
+    assert res.ok, res.message
+    ev = res.detachments
+    assert len(ev) == 12
+    lat = np.asarray(info["laterals"])
+    pair = {int(s): k % 6 for k, s in enumerate(lat)}       # + and - of pair k
+    times = {}
+    for e in ev:
+        times.setdefault(pair[e["strip"]], []).append(e["t"])
+    # the two laterals of a pair detach together, the pairs one after the other
+    t_pair = [np.mean(times[k]) for k in range(6)]
+    assert all(np.ptp(times[k]) < 1e-9 for k in range(6))
+    assert np.all(np.diff(t_pair) > 0)
+    assert res.detached[-1].all()
+    Fz = res.reaction(info["loaded"])[:, 2]
+    assert Fz.max() > 0.1 and abs(Fz[-1]) < 1e-8
