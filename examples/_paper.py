@@ -1,0 +1,184 @@
+"""Helpers shared by the examples of Özdemir (2017), Sect. 4.
+
+Imported by ``double_peel.py``, ``staple_pin.py`` and
+``random_orientation.py`` (and by ``tests/test_paper.py``).  Makes the
+package importable from a source checkout, draws figures without pyplot and
+holds the measurements (pull force, peel onsets, kinks) the examples and the
+tests share.
+"""
+import argparse
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+try:                                            # a source checkout, not installed
+    import skfem_peel  # noqa: F401
+except ImportError:                             # pragma: no cover - depends on setup
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np
+from scipy.optimize import brentq
+
+import skfem_peel as sp
+from skfem_peel.scene import Scene
+from skfem_peel.vtk import write_vtk
+
+#: Resolution of the PNGs (``--dpi``).
+DPI = 90
+
+#: Table 2 material data; A and b are not in the paper (unit thickness and width).
+E, J, A, B = 3.0, 0.01, 1.0, 1.0
+
+
+def v_limit(E=E, J=J, A=A, b=B):
+    """Limit state of a symmetric V pulled perpendicular (notes, reference 4,
+    paper form): ``(theta* in degrees, total force F*)``."""
+    g = J * b / (E * A)
+    c = brentq(lambda c: -np.log(c) * (1 / c - c + 0.5 * c * np.log(c)) - g,
+               0.5, 1 - 1e-12, xtol=1e-15)
+    return float(np.degrees(np.arccos(c))), float(2 * E * A * (-np.log(c)) * c
+                                                  * np.sin(np.arccos(c)))
+
+
+def pull_force(result, node, direction):
+    """Reaction at ``node`` along the unit pull ``direction``, ``(n+1,)``."""
+    d = np.asarray(direction, float)
+    return result.reaction(node) @ (d / np.linalg.norm(d))
+
+
+def pull_displacement(result, node, direction):
+    """Displacement of ``node`` along the unit pull ``direction``, ``(n+1,)``."""
+    d = np.asarray(direction, float)
+    return result.displacement(node) @ (d / np.linalg.norm(d))
+
+
+def onsets(u, lp):
+    """Displacement of the first increment in which each column of ``lp``
+    (peel lengths, ``(n+1, k)``) is positive; NaN if it never peels."""
+    lp = np.atleast_2d(np.asarray(lp).T).T
+    on = lp > 0
+    return np.where(on.any(axis=0), u[np.argmax(on, axis=0)], np.nan)
+
+
+def kinks(u, F, ratio=0.5, floor=0.1):
+    """Displacements where the force-displacement slope drops abruptly.
+
+    A kink is an increment whose slope falls below ``ratio`` times the slope
+    of the increment before, that one being at least ``floor`` times the mean
+    slope ``F_max / u(F_max)``; neighbouring hits count once.  A true slope
+    discontinuity stays one hit under refinement, a smooth bend spreads over
+    more increments and drops out.
+    """
+    s = np.diff(F) / np.diff(u)
+    top = int(np.argmax(F >= 0.999 * np.max(F)))
+    mean = np.max(F) / u[max(top, 1)]
+    hit = np.nonzero((s[1:] < ratio * s[:-1]) & (s[:-1] > floor * mean))[0]
+    if hit.size == 0:
+        return np.zeros(0)
+    first = hit[np.concatenate(([True], np.diff(hit) > 1))]
+    return u[first + 1]
+
+
+def pair_columns(n_pairs):
+    """Columns of the two laterals of each pair in ``peel_length`` (the
+    staple-pin builder adds all ``+y`` laterals, then all ``-y`` ones)."""
+    k = np.arange(n_pairs)
+    return np.stack((k, k + n_pairs))
+
+
+def pair_peel(result, n_pairs):
+    """Larger peel length of the two laterals of each pair, ``(n+1, n_pairs)``."""
+    lp = result.peel_length
+    return np.maximum(*(lp[:, c] for c in pair_columns(n_pairs)))
+
+
+def random_angles(n_pairs, spread, seed):
+    """The in-plane turns (radians) that ``build.staple_pin(orientation=
+    "random")`` draws for its ``2 n_pairs`` laterals (same generator and
+    order), so both random readings below use the same angles."""
+    rng = np.random.default_rng(seed)
+    return np.radians(spread) * rng.uniform(-1.0, 1.0, 2 * n_pairs)
+
+
+def staple_pin_peel_directions(n_pairs=6, spacing=15.0, lateral_length=1.0,
+                               theta0=1.0, alpha=90.0, delta=50.0, E_lateral=E,
+                               contrast=1.0, J=J, A=A, b=B, bc="I", spread=45.0,
+                               seed=None):
+    """Staple pin with regular lateral strips (along +-y, as in
+    ``build.staple_pin``) whose *peeling directions* ``n_p`` are turned in
+    the substrate plane by the random angles of :func:`random_angles`.
+
+    The second reading of the paper's "random in-plane peeling directions"
+    (the first, ``build.staple_pin(orientation="random")``, turns the strip
+    and its ``n_p`` together).  Returns ``(scene, info)`` like the builder.
+    """
+    if bc not in ("I", "II"):
+        raise ValueError(f"bc must be 'I' or 'II', got {bc!r}")
+    th = np.radians(theta0)
+    h = lateral_length * np.sin(th)
+    scene = Scene()
+    xs = spacing * np.arange(n_pairs)
+    junctions = scene.add_nodes(np.vstack((xs, np.zeros(n_pairs), np.full(n_pairs, h))),
+                                names=[f"J{k + 1}" for k in range(n_pairs)])
+    backbone = scene.add_strips(junctions[:-1], junctions[1:], E=contrast * E_lateral,
+                                A=A, names=[f"backbone{k + 1}" for k in range(n_pairs - 1)])
+    side = np.concatenate((np.ones(n_pairs), -np.ones(n_pairs)))
+    fronts = np.vstack((np.concatenate((xs, xs)), side * lateral_length * np.cos(th),
+                        np.zeros(2 * n_pairs)))
+    psi = side * np.pi / 2 + random_angles(n_pairs, spread, seed)
+    n_p = np.vstack((np.cos(psi), np.sin(psi), np.zeros(2 * n_pairs)))
+    names = [f"lateral{k + 1}{s}" for s in ("+", "-") for k in range(n_pairs)]
+    laterals = scene.add_peeling_strips(np.concatenate((junctions, junctions)), fronts,
+                                        n_p, E=E_lateral, A=A, b=b, J=J, names=names)
+    al = np.radians(alpha)
+    U = [-delta * np.cos(al) if abs(np.cos(al)) > 1e-12 else 0.0, 0.0, delta * np.sin(al)]
+    scene.prescribe(junctions[0], U)
+    if bc == "I":
+        for j in junctions[1:]:
+            scene.prescribe(int(j), [0.0, 0.0, None])
+    return scene, dict(loaded=int(junctions[0]), junctions=junctions, backbone=backbone,
+                       laterals=laterals, displacement=np.array(U))
+
+
+# -- output ---------------------------------------------------------------------
+def parser(name, doc, increments):
+    """Argument parser with ``-o OUTDIR`` (default ``out/<name>``) and
+    ``-n INCREMENTS``."""
+    p = argparse.ArgumentParser(prog=f"{name}.py", description=doc.strip().split("\n\n")[0])
+    p.add_argument("-o", "--out", default=str(Path("out") / name),
+                   help=f"output folder (default: out/{name})")
+    p.add_argument("-n", "--increments", type=int, default=increments,
+                   help=f"load increments per run (default: {increments})")
+    p.add_argument("--dpi", type=int, default=DPI, help=f"PNG resolution (default: {DPI})")
+    return p
+
+
+def series(result, out_dir, name):
+    """ParaView series ``<out_dir>/<name>/peel.pvd`` (all increments)."""
+    return write_vtk(result, Path(out_dir) / name / "peel")
+
+
+def figure(nrows=1, ncols=1, size=(6.4, 4.4)):
+    """A matplotlib figure (no pyplot, no display) and its axes."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig, fig.subplots(nrows, ncols, squeeze=False)
+
+
+def save(fig, path, dpi=None):
+    """Write ``fig`` as PNG (at :data:`DPI` unless ``dpi``); returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI if dpi is None else dpi)
+    return path
+
+
+def solve(scene, increments, **kw):
+    """``skfem_peel.solve`` that raises if the run did not complete."""
+    res = sp.solve(scene, increments=increments, **kw)
+    if not res.ok:
+        raise RuntimeError(f"solve stopped: {res.status}: {res.message}")
+    return res
