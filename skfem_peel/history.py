@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 
 #: Trailing per-increment columns of ``history.csv`` after the node and strip ones.
-STAT_COLUMNS = ("n_peeling", "newton_iterations", "residual", "cutbacks")
+STAT_COLUMNS = ("n_peeling", "n_slack", "n_detached", "n_mechanism_nodes",
+                "newton_iterations", "residual", "cutbacks")
 
 
 def prescribed_nodes(model):
@@ -94,10 +95,26 @@ def history_table(result):
         names += [f"{lab}.u_{c}" for c in "xyz"] + [f"{lab}.R_{c}" for c in "xyz"]
         cols += [u[:, 0, j], u[:, 1, j], u[:, 2, j], R[:, 0, j], R[:, 1, j], R[:, 2, j]]
     lp = result.peel_length
-    names += [f"{lab}.l_p" for lab in strip_labels(m, m.peel_strip)]
+    plabels = strip_labels(m, m.peel_strip)
+    names += [f"{lab}.l_p" for lab in plabels]
     cols += list(lp.T)
+    # state code of each peeling strip (0 elastic, 1 peeling, 2 slack, 3 detached)
+    if result.store == "full":
+        pstate = result.element_state[:, m.peel_elem]
+        n_slack = result.slack.sum(axis=1)
+    else:
+        pstate = np.where(result.detached, 3, 0)
+        adv = np.zeros_like(lp, dtype=bool)
+        adv[1:] = lp[1:] > lp[:-1]
+        pstate = np.where(adv & ~result.detached, 1, pstate)
+        n_slack = np.full(lp.shape[0], np.nan)
+    names += [f"{lab}.state" for lab in plabels]
+    cols += list(pstate.T.astype(float))
     names += list(STAT_COLUMNS)
     cols += [result.peeling.sum(axis=1).astype(float),
+             np.asarray(n_slack, dtype=float),
+             result.detached.sum(axis=1).astype(float),
+             np.array([len(mm) for mm in result.mechanisms], dtype=float),
              np.asarray(result.newton_iterations, dtype=float),
              np.array([r[-1] if len(r) else 0.0 for r in result.residuals]),
              np.asarray(result.cutbacks, dtype=float)]
@@ -108,8 +125,9 @@ def write_history(result, path):
     """Write ``history.csv`` for ``result``; returns the path."""
     names, table = history_table(result)
     path = Path(path)
-    ints = {"increment", "n_peeling", "newton_iterations", "cutbacks"}
-    is_int = np.array([n in ints for n in names])
+    ints = {"increment", "n_peeling", "n_detached", "n_mechanism_nodes",
+            "newton_iterations", "cutbacks"}
+    is_int = np.array([n in ints or n.endswith(".state") for n in names])
     with open(path, "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(names)
@@ -161,7 +179,13 @@ def result_status(result):
     return dict(status=result.status, message=result.message,
                 completed_increments=result.n_increments,
                 failed_increment=result.failed_increment,
-                t_reached=float(result.t[-1]), t_end=float(result.model.t_end))
+                t_reached=float(result.t[-1]), t_end=float(result.model.t_end),
+                events=[dict(kind=e["kind"], strip=e["strip"],
+                             name=result.model.strip_names[e["strip"]], t=e["t"],
+                             increment=e.get("increment"),
+                             displacement=None if e["displacement"] is None
+                             else [float(v) for v in e["displacement"]])
+                        for e in result.events])
 
 
 def _jsonable(v):
