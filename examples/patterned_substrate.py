@@ -1,0 +1,59 @@
+"""Peeling across a patterned substrate: stripes of weak and strong adhesion.
+
+    python examples/patterned_substrate.py [-o out/patterned_substrate]
+
+A strip pulled vertically peels steadily over the weak stripes and is pinned
+at every boundary to a strong one until the force reaches the strong-adhesion
+level: a stick-slip force history.  Writes ``patterned.png`` and the series.
+"""
+import argparse
+import os
+import sys
+
+import skfem_peel as sp
+from skfem_peel.adhesion import stripes
+
+
+def run(increments=300):
+    s = sp.Scene()
+    j = s.add_node([0.0, 0.0, 10.0], name="junction")
+    s.add_peeling_strip(j, [-2.0, 0, 0], [-1.0, 0, 0], E=3.0, A=1.0, b=1.0,
+                        J=stripes(period=4.0, J_weak=0.01, J_strong=0.05), name="strip")
+    s.prescribe(j, [0.0, 0.0, 60.0])
+    return sp.solve(s, increments=increments), j
+
+
+def plot(res, j, path):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
+    u = res.displacement(j)[:, 2]
+    a1.plot(u, res.reaction(j)[:, 2])
+    a1.set_xlabel("displacement [mm]")
+    a1.set_ylabel("force [N]")
+    a2.plot(u, res.peel_length[:, 0])
+    a2.set_xlabel("displacement [mm]")
+    a2.set_ylabel("peel length l_p [mm] (stripes 2 mm weak / 2 mm strong)")
+    for ax in (a1, a2):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("-o", "--out", default="out/patterned_substrate")
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    res, j = run()
+    res.write_vtk(os.path.join(a.out, "strip"))
+    plot(res, j, os.path.join(a.out, "patterned.png"))
+    print(f"{res.status}; l_p = {res.peel_length[-1, 0]:.3f} mm; wrote {a.out}/patterned.png")
+    return 0 if res.ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
