@@ -20,7 +20,6 @@ import numpy as np
 from scipy.optimize import brentq
 
 import skfem_peel as sp
-from skfem_peel.scene import Scene
 from skfem_peel.vtk import write_vtk
 
 #: Resolution of the PNGs (``--dpi``).
@@ -92,52 +91,16 @@ def pair_peel(result, n_pairs):
     return np.maximum(*(lp[:, c] for c in pair_columns(n_pairs)))
 
 
-def random_angles(n_pairs, spread, seed):
-    """The in-plane turns (radians) that ``build.staple_pin(orientation=
-    "random")`` draws for its ``2 n_pairs`` laterals (same generator and
-    order), so both random readings below use the same angles."""
-    rng = np.random.default_rng(seed)
-    return np.radians(spread) * rng.uniform(-1.0, 1.0, 2 * n_pairs)
+def staple_pin_peel_directions(**kw):
+    """Staple pin whose laterals stay along +-y while only their peeling
+    directions ``n_p`` are turned at random: ``build.staple_pin(orientation=
+    "random_peel")`` (the second reading of the paper's "random in-plane
+    peeling directions"; ``orientation="random"`` turns strip and ``n_p``
+    together, with the same angles)."""
+    from skfem_peel.build import staple_pin
 
-
-def staple_pin_peel_directions(n_pairs=6, spacing=15.0, lateral_length=1.0,
-                               theta0=1.0, alpha=90.0, delta=50.0, E_lateral=E,
-                               contrast=1.0, J=J, A=A, b=B, bc="I", spread=45.0,
-                               seed=None):
-    """Staple pin with regular lateral strips (along +-y, as in
-    ``build.staple_pin``) whose *peeling directions* ``n_p`` are turned in
-    the substrate plane by the random angles of :func:`random_angles`.
-
-    The second reading of the paper's "random in-plane peeling directions"
-    (the first, ``build.staple_pin(orientation="random")``, turns the strip
-    and its ``n_p`` together).  Returns ``(scene, info)`` like the builder.
-    """
-    if bc not in ("I", "II"):
-        raise ValueError(f"bc must be 'I' or 'II', got {bc!r}")
-    th = np.radians(theta0)
-    h = lateral_length * np.sin(th)
-    scene = Scene()
-    xs = spacing * np.arange(n_pairs)
-    junctions = scene.add_nodes(np.vstack((xs, np.zeros(n_pairs), np.full(n_pairs, h))),
-                                names=[f"J{k + 1}" for k in range(n_pairs)])
-    backbone = scene.add_strips(junctions[:-1], junctions[1:], E=contrast * E_lateral,
-                                A=A, names=[f"backbone{k + 1}" for k in range(n_pairs - 1)])
-    side = np.concatenate((np.ones(n_pairs), -np.ones(n_pairs)))
-    fronts = np.vstack((np.concatenate((xs, xs)), side * lateral_length * np.cos(th),
-                        np.zeros(2 * n_pairs)))
-    psi = side * np.pi / 2 + random_angles(n_pairs, spread, seed)
-    n_p = np.vstack((np.cos(psi), np.sin(psi), np.zeros(2 * n_pairs)))
-    names = [f"lateral{k + 1}{s}" for s in ("+", "-") for k in range(n_pairs)]
-    laterals = scene.add_peeling_strips(np.concatenate((junctions, junctions)), fronts,
-                                        n_p, E=E_lateral, A=A, b=b, J=J, names=names)
-    al = np.radians(alpha)
-    U = [-delta * np.cos(al) if abs(np.cos(al)) > 1e-12 else 0.0, 0.0, delta * np.sin(al)]
-    scene.prescribe(junctions[0], U)
-    if bc == "I":
-        for j in junctions[1:]:
-            scene.prescribe(int(j), [0.0, 0.0, None])
-    return scene, dict(loaded=int(junctions[0]), junctions=junctions, backbone=backbone,
-                       laterals=laterals, displacement=np.array(U))
+    kw.pop("orientation", None)
+    return staple_pin(orientation="random_peel", **kw)
 
 
 # -- output ---------------------------------------------------------------------

@@ -10,7 +10,6 @@ import argparse
 import os
 import sys
 
-import numpy as np
 
 import skfem_peel as sp
 from skfem_peel.build import staple_pin

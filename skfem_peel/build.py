@@ -64,16 +64,21 @@ def staple_pin(n_pairs=6, spacing=15.0, lateral_length=1.0, theta0=1.0,
     bc
         "I": x and y of ``J2..Jn`` held, z free; "II": ``J2..Jn`` free.
     orientation
-        "regular" (laterals along +-y) or "random": each lateral's in-plane
-        direction (and its peeling direction) is turned by a uniform random
-        angle in ``[-spread, spread]`` degrees about +-y, lengths kept.
+        "regular" (laterals along +-y); "random": each lateral's in-plane
+        direction and its peeling direction are turned together by a uniform
+        random angle in ``[-spread, spread]`` degrees about +-y, lengths kept
+        (the notes' reading of Fig. 12); "random_peel": the laterals stay
+        along +-y and only their peeling directions ``n_p`` are turned by the
+        same angles (the other reading of "random in-plane peeling
+        directions").
     seed
         Seed of the random orientations (``numpy.random.default_rng``).
     """
     if bc not in ("I", "II"):
         raise ValueError(f"bc must be 'I' or 'II', got {bc!r}")
-    if orientation not in ("regular", "random"):
-        raise ValueError(f"orientation must be 'regular' or 'random', got {orientation!r}")
+    if orientation not in ("regular", "random", "random_peel"):
+        raise ValueError("orientation must be 'regular', 'random' or 'random_peel', "
+                         f"got {orientation!r}")
     th = np.radians(theta0)
     h = _clean(lateral_length * np.sin(th))
     scene = Scene()
@@ -84,16 +89,23 @@ def staple_pin(n_pairs=6, spacing=15.0, lateral_length=1.0, theta0=1.0,
                                 A=A if A_backbone is None else A_backbone,
                                 segments=backbone_segments,
                                 names=[f"backbone{k + 1}" for k in range(n_pairs - 1)])
-    psi = np.concatenate((np.full(n_pairs, np.pi / 2), np.full(n_pairs, -np.pi / 2)))
-    if orientation == "random":
+    base = np.concatenate((np.full(n_pairs, np.pi / 2), np.full(n_pairs, -np.pi / 2)))
+    psi = base.copy()
+    if orientation != "regular":
         rng = np.random.default_rng(seed)
         psi = psi + np.radians(spread) * rng.uniform(-1.0, 1.0, psi.size)
-    d = np.vstack((np.cos(psi), np.sin(psi), np.zeros(psi.size)))
-    d[np.abs(d) < 1e-15] = 0.0
+
+    def unit(angle):
+        d = np.vstack((np.cos(angle), np.sin(angle), np.zeros(angle.size)))
+        d[np.abs(d) < 1e-15] = 0.0
+        return d
+
+    d = unit(psi)                                   # peeling directions
+    strip_dir = unit(base) if orientation == "random_peel" else d
     start = np.concatenate((junctions, junctions))
     fronts = np.vstack((np.concatenate((xs, xs)), np.zeros(2 * n_pairs),
                         np.zeros(2 * n_pairs)))
-    fronts[:2] += lateral_length * np.cos(th) * d[:2]
+    fronts[:2] += lateral_length * np.cos(th) * strip_dir[:2]
     names = [f"lateral{k + 1}{s}" for s in ("+", "-") for k in range(n_pairs)]
     laterals = scene.add_peeling_strips(start, fronts, d, E=E_lateral, A=A, b=b, J=J,
                                         segments=segments, names=names,

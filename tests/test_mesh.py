@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 from skfem import (Basis, BilinearForm, ElementLineP1, ElementVector, Functional,
-                   LinearForm, MeshLine1, condense, solve)
+                   MeshLine1, condense, solve)
 from skfem.helpers import dot, grad
 
 import skfem_peel as sp

@@ -4,7 +4,6 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-import skfem_peel as sp
 from skfem_peel.build import double_peel, staple_pin
 from skfem_peel.sweep import sweep, write_csv
 from references import v_limit
