@@ -17,15 +17,9 @@ class Profile:
     """Piecewise-linear, right-continuous ``J(s)`` from ``(s, J)`` pairs."""
 
     def __init__(self, table, what="J"):
-        try:
-            tab = np.asarray(table, dtype=float)
-        except (TypeError, ValueError):
-            raise SceneError(f"{what}: a J profile must be a list of (s, J) pairs") from None
-        if tab.ndim != 2 or tab.shape[1] != 2 or tab.shape[0] < 1:
-            raise SceneError(f"{what}: a J profile must be a list of (s, J) pairs, "
-                             f"got shape {tab.shape}")
-        if not np.all(np.isfinite(tab)):
-            raise SceneError(f"{what}: the J profile contains NaN or inf")
+        from .scene import pair_table
+
+        tab = pair_table(table, what, "the J profile", "(s, J)")
         if np.any(np.diff(tab[:, 0]) < 0):
             raise SceneError(f"{what}: the J profile's s values must not decrease")
         if np.any(tab[:, 1] < 0):

@@ -88,19 +88,25 @@ def _ints(value, n, what):
     return a.astype(np.int64)
 
 
+def pair_table(value, what, label, pair, min_rows=1):
+    """A finite ``(k, 2)`` array of pairs (histories, J profiles) or a clear error."""
+    try:
+        tab = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise SceneError(f"{what}: {label} must be a list of {pair} pairs") from None
+    if tab.ndim != 2 or tab.shape[1] != 2 or tab.shape[0] < min_rows:
+        raise SceneError(f"{what}: {label} must be a list of at least {min_rows} "
+                         f"{pair} pairs, got shape {tab.shape}")
+    if not np.all(np.isfinite(tab)):
+        raise SceneError(f"{what}: {label} contains NaN or inf")
+    return tab
+
+
 def _history(history, what):
     """Piecewise-linear amplitude as ``(2, k)`` array: times, factors."""
     if history is None:                       # straight ramp t in [0, 1]
         return np.array([[0.0, 1.0], [0.0, 1.0]])
-    try:
-        h = np.asarray(history, dtype=float)
-    except (TypeError, ValueError):
-        raise SceneError(f"{what}: history must be a list of (t, factor) pairs") from None
-    if h.ndim != 2 or h.shape[1] != 2 or h.shape[0] < 2:
-        raise SceneError(f"{what}: history must be a list of at least two "
-                         f"(t, factor) pairs, got shape {h.shape}")
-    if not np.all(np.isfinite(h)):
-        raise SceneError(f"{what}: history contains NaN or inf")
+    h = pair_table(history, what, "history", "(t, factor)", min_rows=2)
     if h[0, 0] != 0.0 or h[0, 1] != 0.0:
         raise SceneError(f"{what}: history must start at (0, 0), got {tuple(h[0])}")
     if np.any(np.diff(h[:, 0]) <= 0):
