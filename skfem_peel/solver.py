@@ -210,17 +210,57 @@ def newton(problem, state, tau, cfg, x0=None):
     it = 0
     mu = 0.0
     MU_MIN, MU_MAX = 1e-8, 1e3
+    # watchdog: full Newton steps may raise the residual for a while (up to
+    # WATCH_C times the best so far, WATCH_W iterations without a new best)
+    # before we go back to the best iterate and damp
+    WATCH_C, WATCH_W = 100, 3
+    # (used with slack members, where the active set makes the monotone line
+    # search reject good Newton steps)
+    watchdog = damping and problem.slack
+    anchor = (res, x, ev, r)
+    since_best, watch = 0, watchdog
     while not res <= tol:
         if not np.isfinite(res):
             bad = problem.free[int(np.nonzero(~np.isfinite(r))[0][0])]
             raise SolveError(f"non-finite residual at iteration {it} "
                              f"({problem.model.describe_dof(bad)})", status="nan")
         if it >= max_iter:
+            res, x, ev, r = anchor
             worst = problem.model.describe_dof(problem.free[int(np.argmax(np.abs(r)))])
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
                              f"(residual {res:.3e} > tol {tol:g}; largest at {worst})",
                              status="diverged")
         K, symmetric = problem.tangent(x, ev)
+        if watch and mu == 0.0:
+            try:
+                du = problem.linear.solve(K, -r, symmetric)
+            except SolveError:
+                du = None
+            if du is not None:
+                big = np.max(np.abs(du))
+                if big > max_step:
+                    du *= max_step / big
+                xt = x.copy()
+                xt[problem.free_comp, problem.free_node] += du
+                evt = problem.evaluate(xt, state)
+                rt = problem.residual(evt)
+                rest = float(np.linalg.norm(rt))
+                if np.isfinite(rest) and rest < WATCH_C * anchor[0]:
+                    res, x, ev, r = rest, xt, evt, rt
+                    residuals.append(res)
+                    it += 1
+                    if res < anchor[0]:
+                        anchor, since_best = (res, x, ev, r), 0
+                    else:
+                        since_best += 1
+                        if since_best >= WATCH_W:      # no progress: back to the best
+                            res, x, ev, r = anchor
+                            watch, since_best = False, 0
+                    continue
+            # the full step failed: damp from the best iterate
+            res, x, ev, r = anchor
+            watch = False
+            K, symmetric = problem.tangent(x, ev)
         while True:
             Kmu = problem.pattern.with_diagonal(K, mu * problem.D) if mu > 0 else K
             try:
@@ -235,29 +275,32 @@ def newton(problem, state, tau, cfg, x0=None):
             clipped = big > max_step
             if clipped:
                 du *= max_step / big
-            best = None
+            cand = None
             for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
                 xt = x.copy()
                 xt[problem.free_comp, problem.free_node] += alpha * du
                 evt = problem.evaluate(xt, state)
                 rt = problem.residual(evt)
                 rest = float(np.linalg.norm(rt))
-                if np.isfinite(rest) and (best is None or rest < best[0]):
-                    best = (rest, xt, evt, rt, alpha)
+                if np.isfinite(rest) and (cand is None or rest < cand[0]):
+                    cand = (rest, xt, evt, rt, alpha)
                 if np.isfinite(rest) and rest < res:
                     break
-            good = best is not None and best[0] < res
+            good = cand is not None and cand[0] < res
             if good or not damping or mu >= MU_MAX:
-                if good and best[4] == 1.0 and not clipped:
+                if good and cand[4] == 1.0 and not clipped:
                     mu = 0.0 if mu <= MU_MIN else mu / 10   # the model is good: trust it more
                 break
             mu = max(10 * mu, MU_MIN)               # no decrease: damp and retry
-        if best is None:
+        if cand is None:
             raise SolveError("non-finite residual after every line-search step",
                              status="nan")
-        res, x, ev, r = best[:4]
+        res, x, ev, r = cand[:4]
         residuals.append(res)
         it += 1
+        if res < anchor[0]:
+            anchor, since_best = (res, x, ev, r), 0
+            watch = watchdog                         # full steps again
     return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(it, residuals)
 
 
