@@ -49,10 +49,17 @@ class Pattern:
         r, c = np.divmod(uniq, n)
         self.indices = c.astype(np.int32 if n < 2**31 else np.int64)
         self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n))))
-        self.dkeep, self.okeep = dkeep, okeep
+        self.dkeep = dkeep
+        # source of each kept off-diagonal entry in k.reshape(9, nel): the
+        # (s, e) and (e, s) blocks are both -k (k is symmetric)
+        self.osrc = (okeep // (2 * nel)) * nel + (okeep % (2 * nel)) % nel
         self.dslot, self.oslot = slot[:dkeep.size], slot[dkeep.size:]
         self.odirect = np.unique(self.oslot).size == self.oslot.size and not np.any(
             np.isin(self.oslot, self.dslot))
+        if self.odirect:       # every slot has one source: data = source[perm]
+            self.perm = np.empty(self.nnz, dtype=np.int64)
+            self.perm[self.dslot] = dkeep
+            self.perm[self.oslot] = 9 * nnodes + self.osrc
         # node-element incidence: diagonal blocks = k summed over both ends
         from scipy.sparse import coo_matrix
         self.incidence = coo_matrix(
@@ -90,14 +97,11 @@ class Pattern:
             nodes = self.t0[elems]
             for i in range(9):                                 # 9 entries, not members
                 diag[i] += np.bincount(nodes, ex[i], minlength=self.nnodes)
-        off = -np.concatenate((k9, k9[[0, 3, 6, 1, 4, 7, 2, 5, 8]]), axis=1)  # (s,e), (e,s)=k^T
-        dvals = diag.ravel()[self.dkeep]
-        ovals = off.ravel()[self.okeep]
         if self.odirect:
-            data = np.zeros(self.nnz)
-            data[self.dslot] = dvals
-            data[self.oslot] = ovals
+            data = np.concatenate((diag.ravel(), -k9.ravel()))[self.perm]
         else:
+            dvals = diag.ravel()[self.dkeep]
+            ovals = -k9.ravel()[self.osrc]
             data = np.bincount(np.concatenate((self.dslot, self.oslot)),
                                weights=np.concatenate((dvals, ovals)), minlength=self.nnz)
         return csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
