@@ -36,6 +36,7 @@ SOLVER_KEYS = {"increments": ("int>0", 100), "formulation": ("str", "paper"),
                "tol": ("float>0", 1e-8), "max_iter": ("int>0", 25),
                "max_cutbacks": ("int>=0", 8), "tension_only": ("str", "stop"),
                "regularization": ("float>=0", 1e-8), "max_step": ("float>0", None),
+               "damping": ("bool", True), "linear_solver": ("str", "auto"),
                "store": ("str", "full")}
 #: Output choices of ``skfem-peel run``: name -> (kind, default).
 OUTPUT_KEYS = {"vtk": ("bool", True), "prefix": ("str", "peel"),
@@ -382,7 +383,8 @@ class _Loader:
             out[section] = vals
         sv = out["solver"]
         choices = {"formulation": sorted(CRITERIA), "tension_only": ["stop", "slack"],
-                   "store": ["full", "history"]}
+                   "store": ["full", "history"],
+                   "linear_solver": ["auto", "qdldl", "superlu"]}
         for name, allowed in choices.items():
             if sv[name] not in allowed:
                 self.fail(("solver", name), f"'{sv[name]}' is not one of "
