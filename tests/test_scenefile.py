@@ -61,7 +61,8 @@ def test_documented_example_has_every_key_and_solves():
     assert strips[2].J == 0.01 and not isinstance(strips[3].J, float)
     assert st["solver"] == dict(increments=40, formulation="paper", tol=1e-8,
                                 max_iter=25, max_cutbacks=8, tension_only="stop",
-                                regularization=1e-8, max_step=5.0, store="full")
+                                regularization=1e-8, max_step=5.0, damping=True,
+                                linear_solver="auto", store="full")
     assert st["output"]["prefix"] == "peel" and st["title"].startswith("Stalk")
     np.testing.assert_allclose(scene.prescribed[0][0], [10.0, 5.0, 40.0])
     np.testing.assert_allclose(scene.prescribed[2][0], [0.0, 0.0, 0.0])   # fixed anchor
