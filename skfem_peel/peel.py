@@ -69,7 +69,7 @@ def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
-               rtol=1e-15, maxiter=200):
+               rtol=1e-13, maxiter=100):
     """Peel lengths for junctions at ``x_s`` (eqs. 17-22), all members at once.
 
     ``members`` are the indices (into the adhesion data) of the members in the
@@ -120,7 +120,9 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
         xn = np.where(phi == 0, x[todo], xn)         # exact root: keep it
         step = np.abs(xn - x[todo])
         x[todo] = xn
-        done = (step <= rtol * l_scale) | (phi == 0) | (
+        # converged: a step at the round-off level of phi (Newton then only
+        # jumps between neighbouring floats), phi at round-off, or a closed bracket
+        done = (step <= rtol * l_scale) | (np.abs(phi) <= 1e-14 * Jb) | (
             np.isfinite(hi[todo]) & (hi[todo] - lo[todo] <= rtol * l_scale))
         todo = todo[~done]
     if adhesion.any_profile:
