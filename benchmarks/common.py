@@ -1,0 +1,250 @@
+"""Shared helpers of the benchmarks: thread pinning, imports of the checkout,
+machine description, timers and the instrumentation of skfem_peel's solver.
+
+Import this module before numpy: it pins BLAS/OpenMP to one thread (the
+benchmarks measure one core) and puts the repository root first on
+``sys.path`` so the checkout's ``skfem_peel`` is the one measured.
+"""
+import os
+
+for _v in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+           "NUMEXPR_NUM_THREADS", "VECLIB_MAXIMUM_THREADS", "BLIS_NUM_THREADS"):
+    os.environ[_v] = "1"
+os.environ.setdefault("MPLBACKEND", "Agg")
+
+import json  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from contextlib import contextmanager  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+import numpy as np  # noqa: E402
+
+#: Memory-bandwidth floor of one Newton iteration quoted in issue #5.
+FLOOR_NS_PER_MEMBER = 60.0
+
+
+def median(xs):
+    return float(statistics.median(xs))
+
+
+def timed(fn, repeats=3, min_time=0.0, max_repeats=50):
+    """Run ``fn()`` at least ``repeats`` times (and until ``min_time`` seconds
+    have been spent, at most ``max_repeats``); returns (median seconds, all
+    times, last return value)."""
+    times, out = [], None
+    while True:
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+        if len(times) >= repeats and (sum(times) >= min_time or len(times) >= max_repeats):
+            break
+    return median(times), times, out
+
+
+def _version(mod):
+    try:
+        m = __import__(mod)
+    except ImportError:
+        return "not installed"
+    v = getattr(m, "__version__", None)
+    if v is None:
+        try:
+            from importlib.metadata import version
+            v = version(mod)
+        except Exception:       # noqa: BLE001
+            v = "installed (version unknown)"
+    return v
+
+
+def machine():
+    """A dict describing the machine and the software measured."""
+    cpu = platform.processor() or "unknown"
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                if line.startswith("flags") and not flags:
+                    fl = line.split(":", 1)[1].split()
+                    flags = " ".join(x for x in ("avx2", "avx512f", "fma") if x in fl)
+    except OSError:
+        pass
+    mem = None
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemTotal"):
+                    mem = round(int(line.split()[1]) / 2**20, 1)
+    except OSError:
+        pass
+    try:
+        from importlib.metadata import version
+        qd = version("qdldl")
+    except Exception:           # noqa: BLE001
+        qd = "not installed"
+    import scipy
+    try:
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(ROOT), "status", "--porcelain",
+                                "skfem_peel"], capture_output=True, text=True).stdout.strip()
+        if dirty:
+            rev += " (skfem_peel/ modified)"
+    except OSError:
+        rev = "unknown"
+    blas = "unknown"
+    try:
+        cfg = np.show_config(mode="dicts")
+        blas = cfg["Build Dependencies"]["blas"]["name"]
+    except Exception:           # noqa: BLE001
+        pass
+    return {
+        "cpu": cpu, "cpu_flags": flags, "logical_cores": os.cpu_count(),
+        "memory_GB": mem, "os": platform.platform(),
+        "python": platform.python_version(), "numpy": np.__version__,
+        "scipy": scipy.__version__, "scikit-fem": _version("skfem"),
+        "qdldl": qd, "matplotlib": _version("matplotlib"), "blas": blas,
+        "threads": "OPENBLAS/OMP/MKL_NUM_THREADS=1", "skfem_peel_commit": rev,
+    }
+
+
+def peak_rss_mb():
+    """Peak resident set size of this process, MB (Linux: ru_maxrss in kB)."""
+    import resource
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def run_json(args, timeout=None):
+    """Run ``python benchmarks/<script> args`` in a fresh process (own memory
+    peak, no shared caches) and parse the JSON it prints on its last line."""
+    cmd = [sys.executable] + [str(a) for a in args]
+    p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                       env=dict(os.environ))
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+class Instrument:
+    """Time the parts of skfem_peel's Newton iteration without touching its code.
+
+    Wraps (monkeypatches, for the duration of a ``with`` block) the functions
+    ``skfem_peel.solver`` calls: the return map (eqs. 17-22), the element
+    kernel (``member_state``, ``tangent_blocks``, ``peel_tangent_correction``),
+    the assembly (``internal_forces``, ``Pattern.matrix``), the linear solve
+    (``LinearSolver.solve``: factorization + solve, with QDLDL's GMRES and
+    SuperLU fallbacks), plus ``Problem.evaluate`` / ``Problem.tangent`` as a
+    whole.  Times are summed per category; ``calls`` counts the calls.
+    """
+
+    def setup(self):
+        """One-time cost: ``Problem.__init__`` (sparsity pattern, ...)."""
+        return self.t.get("setup", 0.0)
+
+    KERNEL = ("member_state", "tangent_blocks", "peel_tangent_correction")
+    ASSEMBLY = ("internal_forces", "Pattern.matrix")
+
+    def __init__(self, count_return_map=False):
+        self.t = {}
+        self.calls = {}
+        self._undo = []
+        self.linear_solvers = []     # every LinearSolver created (fallback counts)
+        self.count_return_map = count_return_map
+        self.rm_inner = []           # phi evaluations inside each return_map call
+
+    def _wrap(self, owner, name, label):
+        orig = getattr(owner, name)
+        t, calls = self.t, self.calls
+        t.setdefault(label, 0.0)
+        calls.setdefault(label, 0)
+
+        def wrapper(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return orig(*a, **k)
+            finally:
+                t[label] += time.perf_counter() - t0
+                calls[label] += 1
+
+        setattr(owner, name, wrapper)
+        self._undo.append((owner, name, orig))
+
+    def __enter__(self):
+        from skfem_peel import assembly, linsolve, peel, solver
+        if self.count_return_map:
+            # count the evaluations of phi inside each return_map call
+            phi_orig, rm_orig, n, per_call = peel.phi_and_slope, solver.return_map, [0], \
+                self.rm_inner
+
+            def phi_counted(*a, **k):
+                n[0] += 1
+                return phi_orig(*a, **k)
+
+            def rm_counted(*a, **k):
+                n[0] = 0
+                try:
+                    return rm_orig(*a, **k)
+                finally:
+                    per_call.append(n[0])
+
+            peel.phi_and_slope = phi_counted
+            solver.return_map = rm_counted
+            self._undo += [(peel, "phi_and_slope", phi_orig), (solver, "return_map", rm_orig)]
+        for fn in ("return_map", "member_state", "internal_forces", "tangent_blocks",
+                   "peel_tangent_correction"):
+            self._wrap(solver, fn, fn)
+        self._wrap(assembly.Pattern, "matrix", "Pattern.matrix")
+        self._wrap(linsolve.LinearSolver, "solve", "linear_solve")
+        init, seen = linsolve.LinearSolver.__init__, self.linear_solvers
+
+        def ls_init(obj, *a, **k):
+            init(obj, *a, **k)
+            seen.append(obj)
+
+        linsolve.LinearSolver.__init__ = ls_init
+        self._undo.append((linsolve.LinearSolver, "__init__", init))
+        self._wrap(solver.Problem, "evaluate", "Problem.evaluate")
+        self._wrap(solver.Problem, "tangent", "Problem.tangent")
+        self._wrap(solver.Problem, "__init__", "setup")
+        self._wrap(solver.Problem, "mechanism_nodes", "mechanism_nodes")
+        from skfem_peel import result
+        self._wrap(result.Result, "_append", "store")
+        return self
+
+    def __exit__(self, *exc):
+        for owner, name, orig in reversed(self._undo):
+            setattr(owner, name, orig)
+        self._undo.clear()
+
+    def snapshot(self):
+        return dict(self.t)
+
+    def split(self, total):
+        """Seconds per category: kernel, assembly, linear, return map, other
+        (``total`` minus the one-time setup, see :meth:`setup`)."""
+        g = self.t.get
+        total = total - g("setup", 0.0)
+        kernel = sum(g(k, 0.0) for k in self.KERNEL)
+        assembly = sum(g(k, 0.0) for k in self.ASSEMBLY)
+        linear = g("linear_solve", 0.0)
+        rmap = g("return_map", 0.0)
+        return dict(kernel=kernel, assembly=assembly, linear=linear, return_map=rmap,
+                    other=max(total - kernel - assembly - linear - rmap, 0.0))
+
+
+@contextmanager
+def quiet_numpy():
+    with np.errstate(all="ignore"):
+        yield

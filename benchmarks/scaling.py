@@ -1,0 +1,122 @@
+"""Study 2: scaling on branched hierarchies (one size and backend per process).
+
+    python benchmarks/scaling.py --levels 6 --backend qdldl --increments 5 --du 0.1
+
+The scene is ``build.hierarchy(levels, branching=4)`` (``1 + 4 + ... + 4^levels``
+strips plus ``4^(levels+1)`` peeling leaves: 341 members for 3 levels,
+1 398 101 for 9) with the adhesion scaled so that the total peel force of
+all leaves is the same at every size, ``J = J_total / 4^(levels+1)``
+(``J_total = 1``): the load the root needs to peel the leaves is then about
+one, the upper members stay at moderate strain (lambda_e < 1.3) and the
+physics is the same at every N: the leaves start peeling at a root
+displacement of about 0.4-0.6 whatever the size.  With the default
+``J = 0.01`` the leaves of a large hierarchy never peel: the strips near the
+root reach their maximum force ``E A / e`` (log strain) first.
+
+The root is pulled up by ``increments * du`` in equal increments of ``du``
+(``tension_only="slack"``: leaves that the peeling of their neighbours
+unloads go slack).  The run is timed with the solver instrumented
+(``common.Instrument``); per increment it records the Newton iterations and
+the time in each part.  Prints one JSON line.
+"""
+import argparse
+import json
+import sys
+import time
+
+import common
+
+import numpy as np  # noqa: E402
+
+
+def scene(levels, du, increments, j_total=1.0):
+    from skfem_peel.build import hierarchy
+    n_leaves = 4 ** (levels + 1)
+    return hierarchy(levels, branching=4, J=j_total / n_leaves, delta=du * increments)
+
+
+def warm_up(backend):
+    """Import and exercise every code path once (first-call costs excluded)."""
+    import skfem_peel as sp
+    sc, _ = scene(2, 0.1, 6)
+    sp.solve(sc, increments=6, tension_only="slack", store="history",
+             linear_solver=backend)
+
+
+def measure(model, increments, backend, progress=False):
+    import skfem_peel as sp
+
+    incs = []
+    with common.Instrument() as ins:
+        last = [time.perf_counter(), ins.snapshot()]
+
+        def cb(k, state, ev, stats):
+            now, snap = time.perf_counter(), ins.snapshot()
+            d = {key: snap.get(key, 0.0) - last[1].get(key, 0.0) for key in snap}
+            incs.append(dict(increment=k, time=now - last[0], iterations=stats.iterations,
+                             cutbacks=stats.cutbacks, peeling=int(ev.active.sum()),
+                             slack=int(state.slack.sum()), parts=d))
+            if progress:
+                print(f"increment {k}: {stats.iterations} its, {now - last[0]:.1f} s, "
+                      f"{int(ev.active.sum())} peeling, {int(state.slack.sum())} slack",
+                      file=sys.stderr, flush=True)
+            last[0], last[1] = time.perf_counter(), ins.snapshot()
+
+        t0 = time.perf_counter()
+        res = sp.solve(model, increments=increments, tension_only="slack", store="history",
+                       linear_solver=backend, callback=cb)
+        total = time.perf_counter() - t0
+    its = int(sum(res.newton_iterations))
+    setup = ins.setup()
+    solve_time = total - setup
+    split = ins.split(total)
+    ls = ins.linear_solvers[-1] if ins.linear_solvers else None
+    return dict(status=res.status, message=res.message, total=total, setup=setup,
+                solve=solve_time, iterations=its,
+                iterations_per_increment=[int(i) for i in res.newton_iterations[1:]],
+                per_iteration=solve_time / max(its, 1),
+                split_per_iteration={k: v / max(its, 1) for k, v in split.items()},
+                calls={k: v for k, v in ins.calls.items()},
+                times={k: v for k, v in ins.t.items()},
+                backend=None if ls is None else ls.backend,
+                linear_calls=None if ls is None else ls.calls,
+                fallbacks=None if ls is None else ls.fallbacks,
+                peeled_end=int(np.sum(res.peel_length[-1] > 0)),
+                force_end=float(res.reaction(0)[-1, 2]),
+                increments_detail=incs)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--levels", type=int, required=True)
+    ap.add_argument("--backend", default="auto")
+    ap.add_argument("--increments", type=int, default=5)
+    ap.add_argument("--du", type=float, default=0.1)
+    ap.add_argument("--repeats", type=int, default=1)
+    ap.add_argument("--j-total", type=float, default=1.0)
+    ap.add_argument("--progress", action="store_true", help="per increment, on stderr")
+    a = ap.parse_args(argv)
+    rss0 = common.peak_rss_mb()
+    warm_up(a.backend)
+    rss_warm = common.peak_rss_mb()
+    t0 = time.perf_counter()
+    sc, info = scene(a.levels, a.du, a.increments, a.j_total)
+    t_build = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    model = sc.compile()
+    t_compile = time.perf_counter() - t0
+    rss_model = common.peak_rss_mb()
+    runs = [measure(model, a.increments, a.backend, a.progress) for _ in range(a.repeats)]
+    best = sorted(runs, key=lambda r: r["solve"])[len(runs) // 2]     # the median run
+    out = dict(levels=a.levels, backend=a.backend, increments=a.increments, du=a.du,
+               j_total=a.j_total, members=int(model.nelems), strips=int(info["n_members"]),
+               leaves=int(model.npeel), free_dofs=int(model.free_dofs.size),
+               t_build=t_build, t_compile=t_compile, repeats=a.repeats,
+               solve_times=[r["solve"] for r in runs],
+               rss_start_mb=rss0, rss_after_warmup_mb=rss_warm, rss_model_mb=rss_model,
+               rss_peak_mb=common.peak_rss_mb(), median_run=best)
+    print(json.dumps(out))
+
+
+if __name__ == "__main__":
+    main()
