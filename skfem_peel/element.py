@@ -28,7 +28,9 @@ def member_state(x, t, l0, EA, l_p_elem, off=None):
     ``l, n, l_star, lam_e, N, dN_dl`` (arrays over elements, ``n`` shaped
     ``(3, nelems)``).
     """
-    d = x[:, t[1]] - x[:, t[0]]
+    # np.take keeps the (3, nelems) result C-contiguous (x[:, idx] would be
+    # laid out transposed and make every later (3, 3, nelems) array strided)
+    d = np.take(x, t[1], axis=1) - np.take(x, t[0], axis=1)
     l = np.sqrt(np.einsum('ij,ij->j', d, d))
     n = d / l
     l_star = l0 + l_p_elem

@@ -106,7 +106,7 @@ class Problem:
             full = att.size == npeel
             sel = (lambda a: a) if full else (lambda a: a[..., att])
             lp_a, act_a, mov_a, _ = return_map(
-                x[:, sel(self.start_p)], sel(m.X_e), sel(m.n_p), sel(self.l0_p),
+                np.take(x, sel(self.start_p), axis=1), sel(m.X_e), sel(m.n_p), sel(self.l0_p),
                 sel(l_p_n), sel(self.EA_p), m.adhesion, att, self.phi_fn)
             l_p[att], active[att], moving[att] = lp_a, act_a, mov_a
         x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
@@ -137,7 +137,7 @@ class Problem:
         corr = None
         if ev.moving.any():
             Jb, dJb = m.adhesion.Jb(self.all_p, ev.l_p)
-            corr = peel_tangent_correction(x[:, self.start_p], m.X_e, m.n_p, self.l0_p,
+            corr = peel_tangent_correction(np.take(x, self.start_p, axis=1), m.X_e, m.n_p, self.l0_p,
                                            ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
                                            ev.moving)
         symmetric = corr is None or self.formulation == "consistent"
