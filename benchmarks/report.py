@@ -653,8 +653,10 @@ def _observations_md(res):
 PROFILING_NOTES = """\
 ## Profiling notes (one-off measurements at commit b211d01, not regenerated)
 
-Concrete hot spots found with cProfile and by timing the pieces of single calls;
-each with a suggested change (none made here: the benchmarks do not edit the core).
+Concrete hot spots found with cProfile and by timing the pieces of single calls
+while writing these benchmarks; each with a suggested change (none made here: the
+benchmarks do not edit the core).  The tables above come from the commit named under
+*Machine*, which may already include some of these changes.
 
 1. **Return map runs into maxiter on some calls** (3 % on Case III, 13 % on the staple pin) (`peel.return_map`):
    the local Newton stops on `step <= rtol * l_scale` with `rtol = 1e-15`, below
@@ -667,6 +669,7 @@ each with a suggested change (none made here: the benchmarks do not edit the cor
    increments: 0.80 -> 0.42 s) with reactions unchanged to 1e-14.  Suggested: stop
    when the new iterate equals `lo` or `hi` (or leaves the bracket twice), or when
    `|phi| <= ~4 eps * EA * (1 + |eps_e|)`, and use `rtol ~ 4 eps`.
+   *Done in 57ceac1* ("stop at the round-off level of phi").
 2. **`Pattern.matrix` is superlinear and erratic at 10^6**: 116 ns/member per call
    at N = 22 k, 686 at N = 1.4 M (onset window).  Timing its lines inside a solve at
    N = 1.4 M: `np.concatenate((diag.ravel(), -k9.ravel()))` takes 180-1380 ms per

@@ -175,17 +175,28 @@ def observations(res):
     if spd:
         for p in spd.get("profile", []):
             sh = p["share"]
-            if sh["return_map"] > 0.5:
+            if sh["return_map"] > 0.5 and p["rm_maxiter_hits"]:
                 obs.append(f"{p['scene']}: {100 * sh['return_map']:.0f} % of skfem_peel's "
                            f"time is the return map, {p['rm_inner_per_call']:.1f} inner "
                            f"iterations per call on average and {p['rm_maxiter_hits']} of "
-                           f"{p['rm_calls']} calls running into maxiter = 200.  The local "
-                           "Newton's stopping test `step <= 1e-15 * l_scale` is below "
-                           "double-precision resolution: near the root the iterate "
-                           "alternates between two neighbouring floats (bracket width "
-                           "~3e-15 > 1e-15 l_scale) until maxiter.  This is why the "
-                           "per-element loop (stopping at 1e-13 relative) beats skfem_peel "
-                           "on the two tiny scenes.")
+                           f"{p['rm_calls']} calls running into maxiter = 200: the local "
+                           "Newton's stopping test does not fire (see the profiling notes).")
+            elif sh["return_map"] > 0.4:
+                per_call = sh["return_map"] * p["total"] / max(p["rm_calls"], 1)
+                obs.append(f"{p['scene']}: {100 * sh['return_map']:.0f} % of skfem_peel's "
+                           f"time is the return map ({p['rm_inner_per_call']:.1f} inner "
+                           f"iterations per call, {per_call * 1e6:.0f} us per call): on a "
+                           "scene this small every vectorized NumPy call costs its fixed "
+                           "overhead of a few microseconds, more than the arithmetic.")
+    if spd:
+        tiny = [r for r in spd["rows"] if r["members"] < 100]
+        if tiny:
+            obs.append("On the tiny scenes (" + ", ".join(
+                f"{r['scene']}: x{r['speedup_auto']:.1f}" for r in tiny) + ") "
+                "vectorization buys little or nothing: with a handful of members skfem_peel's per-increment fixed costs "
+                "(array set-up, line search copies, bookkeeping, the QDLDL/SuperLU "
+                "machinery) dominate; the speed-up grows with N to the values of the "
+                "hierarchies.")
     return obs
 
 
