@@ -9,13 +9,13 @@
    slack: the junction is a mechanism and stays put) and pulled again.
 Writes ``cyclic.png`` and the ParaView series of both runs.
 """
-import argparse
 import os
 import sys
 
 import numpy as np
 
 import skfem_peel as sp
+from _common import figure, output_dir, save
 
 
 def single_strip(increments=120):
@@ -41,11 +41,7 @@ def network(increments=120):
 
 
 def plot(runs, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
+    fig, axes = figure(1, 2, figsize=(10, 4), dpi=90)
     for ax, (title, res, node) in zip(axes, runs):
         u = res.displacement(node)
         d = u[-1] / np.linalg.norm(u[-1])
@@ -54,26 +50,21 @@ def plot(runs, path):
         ax.set_ylabel("force [N]")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--out", default="out/cyclic_loading")
-    a = ap.parse_args(argv)
-    os.makedirs(a.out, exist_ok=True)
+    out = output_dir("cyclic_loading", __doc__, argv)
     r1, j = single_strip()
     r2, top = network()
     for name, r in (("strip", r1), ("network", r2)):
         print(f"{name}: {r.status}, {r.n_increments} increments, final l_p "
               f"{np.round(r.peel_length[-1], 4)}")
-        r.write_vtk(os.path.join(a.out, name))
+        r.write_vtk(os.path.join(out, name))
     plot([("one strip: load, unload, reload", r1, j),
           ("stalk + 3 arms: slack and taut again", r2, top)],
-         os.path.join(a.out, "cyclic.png"))
-    print(f"wrote {a.out}/cyclic.png, strip.pvd, network.pvd")
+         os.path.join(out, "cyclic.png"))
+    print(f"wrote {out}/cyclic.png, strip.pvd, network.pvd")
     return 0 if r1.ok and r2.ok else 1
 
 

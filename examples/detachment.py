@@ -6,12 +6,12 @@ The pairs come off one after the other (each event located inside its
 increment) until the force is zero.  Writes ``detachment.png`` and the
 ParaView series (state 3 = detached).
 """
-import argparse
 import os
 import sys
 
 
 import skfem_peel as sp
+from _common import figure, output_dir, save
 from skfem_peel.build import staple_pin
 
 
@@ -21,13 +21,9 @@ def run(increments=100):
 
 
 def plot(res, info, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     u = res.displacement(info["loaded"])[:, 2]
     F = res.reaction(info["loaded"])[:, 2]
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=90)
+    fig, ax = figure(figsize=(6, 4), dpi=90)
     ax.plot(u, F, "-", label="force")
     for e in res.detachments:
         ax.axvline(e["displacement"][2], color="r", lw=0.6, alpha=0.5)
@@ -35,24 +31,19 @@ def plot(res, info, path):
     ax.set_ylabel("force [N]")
     ax.set_title("staple pin, bonded length 5 mm: red = detachment events")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--out", default="out/detachment")
-    a = ap.parse_args(argv)
-    os.makedirs(a.out, exist_ok=True)
+    out = output_dir("detachment", __doc__, argv)
     res, info = run()
     for e in res.detachments:
         print(f"{res.model.strip_names[e['strip']]:>10s} detached at u = "
               f"{e['displacement'][2]:.6f} mm (increment {e['increment']})")
-    res.write_vtk(os.path.join(a.out, "staple_pin"))
-    plot(res, info, os.path.join(a.out, "detachment.png"))
+    res.write_vtk(os.path.join(out, "staple_pin"))
+    plot(res, info, os.path.join(out, "detachment.png"))
     print(f"{res.status}; final force {res.reaction(info['loaded'])[-1, 2]:.2e} N; "
-          f"wrote {a.out}/detachment.png and staple_pin.pvd")
+          f"wrote {out}/detachment.png and staple_pin.pvd")
     return 0 if res.ok else 1
 
 

@@ -6,11 +6,11 @@ A strip pulled vertically peels steadily over the weak stripes and is pinned
 at every boundary to a strong one until the force reaches the strong-adhesion
 level: a stick-slip force history.  Writes ``patterned.png`` and the series.
 """
-import argparse
 import os
 import sys
 
 import skfem_peel as sp
+from _common import figure, output_dir, save
 from skfem_peel.adhesion import stripes
 
 
@@ -24,11 +24,7 @@ def run(increments=300):
 
 
 def plot(res, j, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4), dpi=90)
+    fig, (a1, a2) = figure(1, 2, figsize=(10, 4), dpi=90)
     u = res.displacement(j)[:, 2]
     a1.plot(u, res.reaction(j)[:, 2])
     a1.set_xlabel("displacement [mm]")
@@ -38,20 +34,15 @@ def plot(res, j, path):
     a2.set_ylabel("peel length l_p [mm] (stripes 2 mm weak / 2 mm strong)")
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+    save(fig, path)
 
 
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("-o", "--out", default="out/patterned_substrate")
-    a = ap.parse_args(argv)
-    os.makedirs(a.out, exist_ok=True)
+    out = output_dir("patterned_substrate", __doc__, argv)
     res, j = run()
-    res.write_vtk(os.path.join(a.out, "strip"))
-    plot(res, j, os.path.join(a.out, "patterned.png"))
-    print(f"{res.status}; l_p = {res.peel_length[-1, 0]:.3f} mm; wrote {a.out}/patterned.png")
+    res.write_vtk(os.path.join(out, "strip"))
+    plot(res, j, os.path.join(out, "patterned.png"))
+    print(f"{res.status}; l_p = {res.peel_length[-1, 0]:.3f} mm; wrote {out}/patterned.png")
     return 0 if res.ok else 1
 
 
