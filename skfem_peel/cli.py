@@ -77,15 +77,20 @@ def _stale(out, prefix):
     return found
 
 
-def cmd_run(args):
-    import numpy as np
-
+def _load(path):
+    """Scene and settings of a scene file; a bad file is a CLIError (exit 2)."""
     from .scenefile import SceneFileError, load_scene
 
     try:
-        scene, settings = load_scene(args.scene)
+        return load_scene(path)
     except SceneFileError as exc:
         raise CLIError(str(exc)) from None
+
+
+def cmd_run(args):
+    import numpy as np
+
+    scene, settings = _load(args.scene)
     solver, output = dict(settings["solver"]), dict(settings["output"])
     if args.increments is not None:
         solver["increments"] = args.increments
@@ -208,12 +213,8 @@ def cmd_render(args):
 
 def cmd_check(args):
     from .history import load_node
-    from .scenefile import SceneFileError, load_scene
 
-    try:
-        scene, settings = load_scene(args.scene)
-    except SceneFileError as exc:
-        raise CLIError(str(exc)) from None
+    scene, settings = _load(args.scene)
     m = scene.compile()
     print(f"{args.scene}: ok: {len(scene.nodes)} nodes, {len(scene.strips)} strips "
           f"({m.npeel} peeling), {m.nelems} elements, {m.presc_dofs.size} prescribed "

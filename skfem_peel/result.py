@@ -67,8 +67,14 @@ class Result:
         """Ids of the nodes with at least one prescribed component."""
         return self._presc_nodes.copy()
 
-    def _stacked_prescribed_positions(self):
-        return np.array(self._xp).reshape(len(self._t), 3, self._presc_nodes.size)
+    @property
+    def external_work(self):
+        """Trapezoidal work of the forces at the prescribed nodes, ``(n+1,)``:
+        ``sum 1/2 (F_k + F_{k+1}) . (x_{k+1} - x_k)`` (any ``store``)."""
+        Rp = self.reactions
+        xp = np.array(self._xp).reshape(Rp.shape)
+        return np.concatenate(([0.0], np.cumsum(
+            0.5 * np.sum((Rp[1:] + Rp[:-1]) * (xp[1:] - xp[:-1]), axis=(1, 2)))))
 
     @property
     def reactions(self):
@@ -248,9 +254,7 @@ class Result:
         stored = np.sum(dens * l_star, axis=1)
         stored_paper = np.sum(dens * l_star * lam, axis=1)
         adhesion = np.sum(self._adhesion.energy(lp), axis=1)
-        Rp, xp = np.array(self._Rp), np.array(self._xp)
-        work = np.concatenate(([0.0], np.cumsum(
-            0.5 * np.sum((Rp[1:] + Rp[:-1]) * (xp[1:] - xp[:-1]), axis=(1, 2)))))
+        work = self.external_work
         return dict(stored=stored, stored_paper=stored_paper, adhesion=adhesion,
                     external=work, balance=work - stored - adhesion)
 

@@ -50,9 +50,7 @@ def summarize(result, loaded=None):
     d = u[-1] / max(np.linalg.norm(u[-1]), 1e-300)
     F = R @ d
     k = int(np.argmax(F))
-    du = np.diff(result._stacked_prescribed_positions(), axis=0)
-    Rp = result.reactions
-    work = float(np.sum(0.5 * (Rp[1:] + Rp[:-1]) * du)) if du.size else 0.0
+    work = float(result.external_work[-1])
     return dict(peak_force=float(F[k]), displacement_at_peak=float(np.linalg.norm(u[k])),
                 work=work, status=result.status, increments=result.n_increments,
                 newton_iterations=int(np.sum(result.newton_iterations)),
