@@ -69,7 +69,7 @@ def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
-               rtol=1e-13, maxiter=100):
+               rtol=1e-13, maxiter=100, tension_only=False, l_p0=None):
     """Peel lengths for junctions at ``x_s`` (eqs. 17-22), all members at once.
 
     ``members`` are the indices (into the adhesion data) of the members in the
@@ -77,62 +77,83 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     ``phi > 0`` the consistency condition ``phi(l_p) = 0`` is solved for
     ``l_p > l_p_n`` by a Newton iteration (eq. 22) safeguarded by bisection on
     a bracket, so ``l_p`` never decreases (eq. 16).  Only members with trial
-    ``phi > 0`` are iterated.  On a patterned substrate a front that reaches
-    a jump to stronger adhesion stays pinned there (``phi`` has no root, it
-    changes sign across the jump).
+    ``phi > 0`` are iterated, starting from ``l_p0`` when given (the peel
+    lengths of a nearby junction position, e.g. the previous Newton iterate:
+    two or three local iterations instead of eight).  With ``tension_only``
+    a member whose trial stretch is below one is slack and does not peel.  On a
+    patterned substrate a front that reaches a jump to stronger adhesion stays
+    pinned there (``phi`` has no root, it changes sign across the jump).
 
     Returns ``l_p``, ``active`` (trial ``phi > 0``), ``moving`` (active and
     not pinned: ``l_p`` follows the junction smoothly, eq. 26 applies) and the
     trial ``phi``.
     """
-    Jb_n, dJb_n = adhesion.Jb(members, l_p_n)
-    phi_trial, _ = phi_and_slope(x_s, X_e, n_p, l0, l_p_n, EA, Jb_n, dJb_n, phi_fn)
+    Jb_n, _ = adhesion.Jb(members, l_p_n)
+    l, _, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p_n)
+    phi_trial = phi_fn(lam_e, c, EA, Jb_n)[0]                  # eq. 15, trial
     l_p = l_p_n.copy()
     active = phi_trial > 0
+    if tension_only:
+        active &= lam_e > 1.0
     moving = active.copy()
     idx = np.nonzero(active)[0]
     if idx.size == 0:
         return l_p, active, moving, phi_trial
+    # working arrays of the members still iterating (compacted as they finish)
     sl = (slice(None), idx)
     xs, Xe, npp = x_s[sl], X_e[sl], n_p[sl]
     L0, ea, mem = l0[idx], EA[idx], members[idx]
-    lo = l_p_n[idx].copy()                     # phi(lo) > 0
+    lo = l_p_n[idx]                            # phi(lo) > 0
     hi = np.full(idx.size, np.inf)             # phi(hi) <= 0 once found
-    x = lo.copy()
-    todo = np.arange(idx.size)
+    x = lo.copy() if l_p0 is None else np.maximum(l_p0[idx], lo)
+    pos_of = np.arange(idx.size)               # where each working entry goes
+    out = np.empty(idx.size)
+    bounds = np.empty((2, idx.size))           # final brackets (pinning)
     it = 0
-    while todo.size and it < maxiter:
+    while pos_of.size and it < maxiter:
         it += 1
-        s = (slice(None), todo)
-        Jb, dJb = adhesion.Jb(mem[todo], x[todo])
-        phi, g = phi_and_slope(xs[s], Xe[s], npp[s], L0[todo], x[todo],
-                               ea[todo], Jb, dJb, phi_fn)
+        Jb, dJb = adhesion.Jb(mem, x)
+        phi, g = phi_and_slope(xs, Xe, npp, L0, x, ea, Jb, dJb, phi_fn)
         pos = phi > 0
-        lo[todo] = np.where(pos, x[todo], lo[todo])
-        hi[todo] = np.where(pos, hi[todo], x[todo])
+        lo = np.where(pos, x, lo)
+        hi = np.where(pos, hi, x)
         with np.errstate(divide='ignore', invalid='ignore'):
-            xn = x[todo] - phi / g                   # eq. 22
-        l_scale = L0[todo] + x[todo]
-        bad = ~np.isfinite(xn) | (xn < lo[todo]) | (xn > hi[todo]) | (g >= 0)
-        fallback = np.where(np.isfinite(hi[todo]), 0.5 * (lo[todo] + hi[todo]),
-                            lo[todo] + np.maximum(2.0 * (x[todo] - lo[todo]), 0.1 * l_scale))
-        xn = np.where(bad, fallback, xn)
-        xn = np.where(phi == 0, x[todo], xn)         # exact root: keep it
-        step = np.abs(xn - x[todo])
-        x[todo] = xn
+            xn = x - phi / g                                     # eq. 22
+        l_scale = L0 + x
+        bad = ~np.isfinite(xn) | (xn < lo) | (xn > hi) | (g >= 0)
+        if bad.any():
+            fallback = np.where(np.isfinite(hi), 0.5 * (lo + hi),
+                                lo + np.maximum(2.0 * (x - lo), 0.1 * l_scale))
+            xn = np.where(bad, fallback, xn)
+        xn = np.where(phi == 0, x, xn)                           # exact root: keep it
+        step = np.abs(xn - x)
+        x = xn
         # converged: a step at the round-off level of phi (Newton then only
         # jumps between neighbouring floats), phi at round-off, or a closed bracket
         done = (step <= rtol * l_scale) | (np.abs(phi) <= 1e-14 * Jb) | (
-            np.isfinite(hi[todo]) & (hi[todo] - lo[todo] <= rtol * l_scale))
-        todo = todo[~done]
+            np.isfinite(hi) & (hi - lo <= rtol * l_scale))
+        if done.any():
+            out[pos_of[done]] = x[done]
+            bounds[0, pos_of[done]], bounds[1, pos_of[done]] = lo[done], hi[done]
+            keep = ~done
+            pos_of, x, lo, hi = pos_of[keep], x[keep], lo[keep], hi[keep]
+            xs, Xe, npp = xs[:, keep], Xe[:, keep], npp[:, keep]
+            L0, ea, mem = L0[keep], ea[keep], mem[keep]
+    if pos_of.size:                             # maxiter: keep the last iterates
+        out[pos_of] = x
+        bounds[0, pos_of], bounds[1, pos_of] = lo, hi
+    x = out
     if adhesion.any_profile:
         # a bracket that shrank onto a jump of J: pin the front at the jump
+        sl = (slice(None), idx)
+        mem = members[idx]
         Jb, dJb = adhesion.Jb(mem, x)
-        phi, _ = phi_and_slope(xs, Xe, npp, L0, x, ea, Jb, dJb, phi_fn)
-        pinned = np.abs(phi) > 1e-9 * np.maximum(adhesion.Jb(mem, x)[0], 1e-300)
+        phi, _ = phi_and_slope(x_s[sl], X_e[sl], n_p[sl], l0[idx], x, EA[idx], Jb, dJb,
+                               phi_fn)
+        pinned = np.abs(phi) > 1e-9 * np.maximum(Jb, 1e-300)
         if np.any(pinned):
-            snap = adhesion.snap(mem, lo, hi)
-            x = np.where(pinned, np.where(np.isfinite(snap), snap, hi), x)
+            snap = adhesion.snap(mem, bounds[0], bounds[1])
+            x = np.where(pinned, np.where(np.isfinite(snap), snap, bounds[1]), x)
             moving[idx[pinned]] = False
     l_p[idx] = x
     return l_p, active, moving, phi_trial

@@ -9,7 +9,7 @@ retried (``max_cutbacks`` levels deep).  A strip whose peel length reaches its
 bonded length detaches; the path parameter at which that happens is located
 inside the increment (an event, as in ODE integrators).
 """
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -45,9 +45,24 @@ class Evaluation:
     l_p: np.ndarray
     active: np.ndarray       # trial phi > 0 in this step
     moving: np.ndarray       # active and not pinned: eq. 26 applies
-    phi: np.ndarray          # phi at the returned l_p (0 for detached strips)
-    ms: dict                 # member_state of every element
+    ms: dict                 # member_state of every element (+ "slack" mask)
     R: np.ndarray            # (3, nnodes) internal force = applied force
+    problem: object = None
+    detached: np.ndarray = None
+
+    @property
+    def phi(self):
+        """phi at the returned ``l_p`` (eq. 15; 0 for detached and slack
+        strips), computed on first use: Newton never needs it."""
+        if getattr(self, "_phi", None) is None:
+            pb, m = self.problem, self.problem.model
+            pe = m.peel_elem
+            frozen = self.detached | self.ms["slack"][pe]
+            c = np.einsum('ij,ij->j', m.n_p, self.ms["n"][:, pe])
+            Jb, _ = m.adhesion.Jb(pb.all_p, self.l_p)
+            self._phi = np.where(frozen, 0.0, pb.phi_fn(self.ms["lam_e"][pe], c,
+                                                          pb.EA_p, Jb)[0])
+        return self._phi
 
 
 @dataclass
@@ -88,43 +103,54 @@ class Problem:
                   + np.bincount(m.t[1], k_ax, minlength=m.nnodes))
         self.D = d_node[self.free_node]
 
-    def evaluate(self, x, state):
+    def evaluate(self, x, state, l_p0=None, semismooth=False):
         """Return map at fixed junctions, then forces (fronts moved in ``x``).
 
         Uses ``state.l_p`` as the converged peel lengths ``l_p_n`` and the
-        state's detached/slack sets.
+        state's detached set.  Slack members: with ``semismooth`` (slack mode
+        only) a member is slack where its stretch is below one, the
+        tension-only law ``N = max(0, EA ln(lambda_e) / lambda_e)``; otherwise
+        the set ``state.slack`` is fixed.  ``l_p0`` (optional) starts the
+        return map's local Newton iterations (the peel lengths of a nearby
+        iterate).
         """
         m = self.model
         npeel = m.npeel
-        l_p_n, detached, slack = state.l_p, state.detached, state.slack
+        l_p_n, detached = state.l_p, state.detached
+        derive = semismooth and self.slack
+        slack = None if derive else state.slack
         l_p = l_p_n.copy()
         active = np.zeros(npeel, bool)
         moving = np.zeros(npeel, bool)
-        frozen = detached | slack[m.peel_elem]
+        frozen = detached if derive else detached | slack[m.peel_elem]
         att = self.all_p if not frozen.any() else np.nonzero(~frozen)[0]
         if att.size:
             full = att.size == npeel
             sel = (lambda a: a) if full else (lambda a: a[..., att])
             lp_a, act_a, mov_a, _ = return_map(
                 np.take(x, sel(self.start_p), axis=1), sel(m.X_e), sel(m.n_p), sel(self.l0_p),
-                sel(l_p_n), sel(self.EA_p), m.adhesion, att, self.phi_fn)
+                sel(l_p_n), sel(self.EA_p), m.adhesion, att, self.phi_fn,
+                tension_only=derive, l_p0=None if l_p0 is None else sel(l_p0))
             l_p[att], active[att], moving[att] = lp_a, act_a, mov_a
         x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
         lp_elem = np.zeros(m.nelems)
         lp_elem[m.peel_elem] = l_p
         off = None
-        if detached.any() or slack.any():
-            off = slack.copy()
+        if detached.any() or (slack is not None and slack.any()):
+            off = np.zeros(m.nelems, bool) if slack is None else slack.copy()
             off[m.peel_elem[detached]] = True
         ms = member_state(x, m.t, m.l0, self.EA, lp_elem, off)
+        if derive:                                        # tension only, in the law
+            slack = ms["lam_e"] < 1.0
+            if off is not None:
+                slack &= ~off
+            ms["N"][slack] = 0.0
+            ms["dN_dl"][slack] = 0.0
+        ms["slack"] = slack
         if detached.any():
             ms["lam_e"][m.peel_elem[detached]] = 1.0      # unstressed, hanging free
-        lam = ms["lam_e"][m.peel_elem]
-        c = np.einsum('ij,ij->j', m.n_p, ms["n"][:, m.peel_elem])
-        Jb, _ = m.adhesion.Jb(self.all_p, l_p)
-        phi = np.where(frozen, 0.0, self.phi_fn(lam, c, self.EA_p, Jb)[0])
         R = internal_forces(ms, m.t, m.nnodes)
-        return Evaluation(l_p, active, moving, phi, ms, R)
+        return Evaluation(l_p, active, moving, ms, R, self, detached)
 
     def residual(self, ev):
         return ev.R[self.free_comp, self.free_node]
@@ -189,11 +215,15 @@ def newton(problem, state, tau, cfg, x0=None):
     raises :class:`SolveError` (status "diverged", "singular", "nan").
     """
     tol, max_iter, max_step, damping = cfg.tol, cfg.max_iter, cfg.max_step, cfg.damping
+    # slack mode: members go slack inside the law while the set settles
+    # (semismooth Newton), then the set is frozen (no chattering at lambda_e = 1)
+    semi = problem.slack and cfg.semismooth > 0
     x = (state.x if x0 is None else x0).copy()
     problem.place_prescribed(x, tau)
-    ev = problem.evaluate(x, state)
+    ev = problem.evaluate(x, state, semismooth=semi)
     if problem.pattern is None:              # every junction prescribed
-        return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(0, [0.0])
+        return (state.copy(t=tau, x=x, l_p=ev.l_p, slack=ev.ms["slack"].copy()), ev,
+                NewtonStats(0, [0.0]))
     r = problem.residual(ev)
     res = float(np.linalg.norm(r))
     if x0 is None and state.velocity is not None and res > tol:
@@ -201,7 +231,7 @@ def newton(problem, state, tau, cfg, x0=None):
         # it starts closer to equilibrium than the frozen junctions of Table 1
         xp = state.x + state.velocity * (tau - state.t)
         problem.place_prescribed(xp, tau)
-        evp = problem.evaluate(xp, state)
+        evp = problem.evaluate(xp, state, semismooth=semi)
         rp = problem.residual(evp)
         resp = float(np.linalg.norm(rp))
         if resp < res:
@@ -230,6 +260,11 @@ def newton(problem, state, tau, cfg, x0=None):
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
                              f"(residual {res:.3e} > tol {tol:g}; largest at {worst})",
                              status="diverged")
+        if semi and it >= cfg.semismooth:
+            # freeze the slack set of the best iterate (same residual there)
+            res, x, ev, r = anchor
+            state = state.copy(slack=ev.ms["slack"].copy())
+            semi = False
         K, symmetric = problem.tangent(x, ev)
         if watch and mu == 0.0:
             try:
@@ -242,7 +277,7 @@ def newton(problem, state, tau, cfg, x0=None):
                     du *= max_step / big
                 xt = x.copy()
                 xt[problem.free_comp, problem.free_node] += du
-                evt = problem.evaluate(xt, state)
+                evt = problem.evaluate(xt, state, ev.l_p, semi)
                 rt = problem.residual(evt)
                 rest = float(np.linalg.norm(rt))
                 if np.isfinite(rest) and rest < WATCH_C * anchor[0]:
@@ -279,7 +314,7 @@ def newton(problem, state, tau, cfg, x0=None):
             for alpha in (1.0, 0.5, 0.25, 0.125, 0.0625):
                 xt = x.copy()
                 xt[problem.free_comp, problem.free_node] += alpha * du
-                evt = problem.evaluate(xt, state)
+                evt = problem.evaluate(xt, state, ev.l_p, semi)
                 rt = problem.residual(evt)
                 rest = float(np.linalg.norm(rt))
                 if np.isfinite(rest) and (cand is None or rest < cand[0]):
@@ -301,7 +336,8 @@ def newton(problem, state, tau, cfg, x0=None):
         if res < anchor[0]:
             anchor, since_best = (res, x, ev, r), 0
             watch = watchdog                         # full steps again
-    return state.copy(t=tau, x=x, l_p=ev.l_p), ev, NewtonStats(it, residuals)
+    return (state.copy(t=tau, x=x, l_p=ev.l_p, slack=ev.ms["slack"].copy()), ev,
+            NewtonStats(it, residuals))
 
 
 def _weakest(problem, K):
@@ -330,26 +366,36 @@ class Settings:
     max_iter: int = 25
     max_step: float = np.inf
     damping: bool = True
+    semismooth: int = 10     # slack mode: iterations before the slack set is frozen
 
 
 def _solve_step(problem, state, tau, cfg):
-    """One Newton solve to ``tau``; in slack mode, wrapped in an active-set
-    loop on the slack members (smooth Newton solves with the set fixed:
-    compressed members join it, members stretched again leave it)."""
+    """One Newton solve to ``tau``; in slack mode, a semismooth Newton solve
+    (the slack set follows the iterates for ``cfg.semismooth`` iterations,
+    then is frozen), wrapped in an active-set loop on the slack members
+    (smooth Newton solves with the set fixed: compressed members join it,
+    members stretched again leave it)."""
     s, ev, st = newton(problem, state, tau, cfg)
     if not problem.slack:
         return s, ev, st
+    fixed = replace(cfg, semismooth=0)
     iters, residuals = st.iterations, list(st.residuals)
     for _ in range(50):
         lam = ev.ms["lam_e"]
         alive = np.ones(lam.size, bool)
         alive[problem.model.peel_elem[s.detached]] = False
-        joins = ~s.slack & alive & (lam < 1.0 - 1e-12)
-        leaves = s.slack & (lam > 1.0 + 1e-12)
+        # the force each member would carry; a member at lambda_e = 1 within
+        # the equilibrium tolerance is consistent either way (no cycling)
+        N = problem.EA * np.log(lam) / lam
+        joins = ~s.slack & alive & (N < -0.01 * cfg.tol)
+        leaves = s.slack & alive & (N > 0.01 * cfg.tol)
         if not (joins.any() or leaves.any()):
+            # members at lambda_e = 1 within the band are unloaded, not slack
+            s.slack &= N < -0.01 * cfg.tol
+            ev.ms["slack"] = s.slack.copy()
             return s, ev, NewtonStats(iters, residuals)
         trial = state.copy(slack=(s.slack | joins) & ~leaves)
-        s, ev, st = newton(problem, trial, tau, cfg, x0=s.x)
+        s, ev, st = newton(problem, trial, tau, fixed, x0=s.x)
         iters += st.iterations
         residuals += st.residuals
     raise SolveError("the set of slack members does not settle", status="diverged")

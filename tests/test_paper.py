@@ -146,7 +146,9 @@ def test_bc_I_steps_are_one_v_limit_each(sp_numbers, c):
     assert np.all(np.diff(m["onset"]) > 0)
     np.testing.assert_allclose(m["level_at_onset"], np.arange(1, 7), atol=0.06)
     assert m["peak"] == pytest.approx(6 * F_S, rel=1e-4)
-    assert m["min_stretch"] > 1.0 - 1e-9                 # no member in compression
+    # no member in compression: unloaded members sit at lambda_e = 1 to within
+    # the Newton tolerance (1e-8 on forces, EA ~ 1), slack or not
+    assert m["min_stretch"] > 1.0 - 1e-7
 
 
 @pytest.mark.parametrize("c, flat", [(1, 0.1), (10, 0.2), (100, 0.55)])
