@@ -1,24 +1,36 @@
 """Fixed-pattern sparse assembly of the reduced (free-DOF) tangent.
 
 The sparsity pattern of ``K_ff`` never changes during a solve, so it is built
-once and each Newton iteration only refills the CSR ``data`` array:
+once and each Newton iteration only refills the values:
 
 * every element matrix is ``[[k, -k], [-k, k]]`` with a symmetric 3x3 block
   ``k`` (plus the peel-front term of eq. 26 on the start-start block of
   peeling members);
-* the node-diagonal blocks are sums of ``k`` over the elements at a node, one
-  sparse incidence product for all nodes;
-* the off-diagonal blocks ``-k`` are written straight into their slots (one
-  slot per element when no two elements join the same pair of nodes, a
-  ``bincount`` otherwise).
+* the diagonal blocks of the free nodes are sums of ``k`` over the elements
+  at a node: one sparse incidence product for all of them (elements ending on
+  a peel front or a prescribed node add to one end only);
+* the off-diagonal blocks ``-k`` of elements between two free nodes are
+  copied as they are.
 
-Entries that touch prescribed DOFs or peel fronts are dropped when the pattern
-is built (static condensation of the known DOFs).
+Those two arrays are the *sources*; every CSR slot of ``K_ff`` reads one of
+them (a gather with a precomputed index, or a sum when two elements join the
+same pair of nodes).  The direct solvers get what they need without
+conversions: the full CSR matrix (SuperLU, GMRES products) or the lower
+triangle of the symmetric part in CSR order, which is the upper triangle in
+CSC order that QDLDL factors.  Entries that touch prescribed DOFs or peel
+fronts are dropped when the pattern is built (static condensation of the
+known DOFs).
 """
 import numpy as np
-from scipy.sparse import csr_matrix
+from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
 
 _KI, _KJ = np.divmod(np.arange(9), 3)
+_T9 = (3 * _KJ + _KI)            # entry (i, j) -> (j, i) of a flattened 3x3 block
+
+
+def _index(a):
+    """Smallest integer type for indices below ``a``."""
+    return np.int32 if a < 2**31 - 1 else np.int64
 
 
 class Pattern:
@@ -26,82 +38,160 @@ class Pattern:
 
     def __init__(self, t, dof, free, ndofs):
         nel = t.shape[1]
-        nnodes = dof.shape[1]
         reduced = np.full(ndofs, -1, dtype=np.int64)
         reduced[free] = np.arange(free.size)
         self.n = n = free.size
         self.reduced = reduced
-        # diagonal blocks: entries (i, j) of node v, kept when both DOFs free
         rd = reduced[dof]                                     # (3, nnodes)
-        drow = rd[_KI]                                        # (9, nnodes)
-        dcol = rd[_KJ]
-        dkeep = np.nonzero(((drow >= 0) & (dcol >= 0)).ravel())[0]
-        # off-diagonal blocks of every element: (s, e) and (e, s)
-        rs, re = rd[:, t[0]], rd[:, t[1]]                     # (3, nel)
-        orow = np.concatenate((rs[_KI], re[_KI]), axis=1)     # (9, 2 nel)
-        ocol = np.concatenate((re[_KJ], rs[_KJ]), axis=1)
-        okeep = np.nonzero(((orow >= 0) & (ocol >= 0)).ravel())[0]
-        rows = np.concatenate((drow.ravel()[dkeep], orow.ravel()[okeep]))
-        cols = np.concatenate((dcol.ravel()[dkeep], ocol.ravel()[okeep]))
-        key = rows * n + cols
-        uniq, slot = np.unique(key, return_inverse=True)
-        self.nnz = uniq.size
-        r, c = np.divmod(uniq, n)
-        self.indices = c.astype(np.int32 if n < 2**31 else np.int64)
-        self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n))))
-        self.dkeep = dkeep
-        # source of each kept off-diagonal entry in k.reshape(9, nel): the
-        # (s, e) and (e, s) blocks are both -k (k is symmetric)
-        self.osrc = (okeep // (2 * nel)) * nel + (okeep % (2 * nel)) % nel
-        self.dslot, self.oslot = slot[:dkeep.size], slot[dkeep.size:]
-        self.odirect = np.unique(self.oslot).size == self.oslot.size and not np.any(
-            np.isin(self.oslot, self.dslot))
-        if self.odirect:       # every slot has one source: data = source[perm]
-            self.perm = np.empty(self.nnz, dtype=np.int64)
-            self.perm[self.dslot] = dkeep
-            self.perm[self.oslot] = 9 * nnodes + self.osrc
-        # node-element incidence: diagonal blocks = k summed over both ends
-        from scipy.sparse import coo_matrix
+        fnodes = np.nonzero(np.any(rd >= 0, axis=0))[0]       # nodes with a free DOF
+        self.fpos = fpos = np.full(dof.shape[1], -1, dtype=np.int64)
+        fpos[fnodes] = np.arange(fnodes.size)
+        self.nfn = nfn = fnodes.size
+        # incidence of the free nodes on the elements (diagonal blocks)
+        ends = np.concatenate((t[0], t[1]))
+        elem = np.tile(np.arange(nel), 2)
+        keep = fpos[ends] >= 0
         self.incidence = coo_matrix(
-            (np.ones(2 * nel), (np.concatenate((t[0], t[1])), np.tile(np.arange(nel), 2))),
-            shape=(nnodes, nel)).tocsr()
-        self.t0 = t[0]
-        self.nnodes = nnodes
-        # slot of each diagonal entry, and of the transposed entry of each slot
-        rows_of_slot = r
-        self.diag_pos = np.nonzero(rows_of_slot == c)[0]
-        tkey = c * n + r
-        self.transpose_perm = np.searchsorted(uniq, tkey)
+            (np.ones(int(keep.sum())), (fpos[ends[keep]], elem[keep])),
+            shape=(nfn, nel)).tocsr()
+        # elements between two free nodes (off-diagonal blocks)
+        self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0]
+        nint = internal.size
+        self.nsrc = 9 * (nfn + nint)
+        # every entry: (row, col, source); diagonal blocks first
+        rdf = rd[:, fnodes]                                   # (3, nfn)
+        rows = [rdf[_KI].T.ravel()]
+        cols = [rdf[_KJ].T.ravel()]
+        srcs = [np.arange(9 * nfn)]
+        rs, re = rd[:, t[0, internal]], rd[:, t[1, internal]]  # (3, nint)
+        osrc = 9 * nfn + np.arange(9 * nint)
+        for a, b in ((rs, re), (re, rs)):                     # (s, e) and (e, s) blocks
+            rows.append(a[_KI].T.ravel())
+            cols.append(b[_KJ].T.ravel())
+            srcs.append(osrc)
+        rows, cols, srcs = (np.concatenate(v) for v in (rows, cols, srcs))
+        ok = (rows >= 0) & (cols >= 0)
+        rows, cols, srcs = rows[ok], cols[ok], srcs[ok]
+        order = np.lexsort((cols, rows))
+        rows, cols, srcs = rows[order], cols[order], srcs[order]
+        first = np.ones(rows.size, bool)
+        first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
+        slot = np.cumsum(first) - 1
+        r, c = rows[first], cols[first]
+        self.nnz = r.size
+        it = _index(max(n, self.nsrc) + 1)
+        self.indices = c.astype(it)
+        self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n)))).astype(
+            _index(self.nnz + 1))
+        lower = r >= c
+        self.lower_indices = c[lower].astype(it)
+        self.lower_indptr = np.concatenate(
+            ([0], np.cumsum(np.bincount(r[lower], minlength=n)))).astype(_index(self.nnz + 1))
+        self.direct = bool(np.all(first))                     # one source per slot
+        if self.direct:
+            self.perm = srcs.astype(it)
+            self.lower_perm = self.perm[lower]
+            self.gather = self.lower_gather = None
+        else:                                                 # sum the sources of a slot
+            self.gather = csr_matrix((np.ones(srcs.size), (slot, srcs)),
+                                     shape=(self.nnz, self.nsrc))
+            self.lower_gather = self.gather[np.nonzero(lower)[0]]
+        # source position of every free DOF's diagonal entry (LM shifts)
+        dof_node = np.empty(n, dtype=np.int64)
+        dof_comp = np.empty(n, dtype=np.int64)
+        cc, nn = np.nonzero(rd >= 0)
+        dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
+        self.diag_src = 9 * fpos[dof_node] + 4 * dof_comp
+        self._extra = (None, None)
 
-    def with_diagonal(self, K, shift):
-        """``K + diag(shift)`` on the same pattern (no entries dropped)."""
-        data = K.data.copy()
-        data[self.diag_pos] += shift
-        return csr_matrix((data, self.indices, self.indptr), shape=K.shape)
+    def _extra_incidence(self, start_nodes):
+        """Incidence of the free nodes on the nodes ``start_nodes`` (kept for
+        the next call with the same array)."""
+        if self._extra[0] is not start_nodes:
+            fp = self.fpos[start_nodes]
+            ok = np.nonzero(fp >= 0)[0]
+            inc = coo_matrix((np.ones(ok.size), (fp[ok], ok)),
+                             shape=(self.nfn, start_nodes.size)).tocsr()
+            self._extra = (start_nodes, inc)
+        return self._extra[1]
 
-    def symmetric_part(self, K):
-        """``(K + K^T) / 2`` on the same (structurally symmetric) pattern."""
-        data = 0.5 * (K.data + K.data[self.transpose_perm])
-        return csr_matrix((data, self.indices, self.indptr), shape=K.shape)
+    def assemble(self, k, ss_extra=None, start_nodes=None, symmetric=True):
+        """``K_ff`` from symmetric 3x3 blocks ``k`` (3, 3, nelems), as a :class:`Tangent`.
 
-    def matrix(self, k, ss_extra=None, elems=None):
-        """Assemble ``K_ff`` from symmetric 3x3 blocks ``k`` (3, 3, nelems).
-
-        ``ss_extra`` (3, 3, len(elems)) is added to the start-start block of
-        the elements ``elems`` (the peel-front correction of eq. 26).
+        ``ss_extra`` (3, 3, m) is added to the diagonal block of the nodes
+        ``start_nodes`` (m,) (the peel-front correction of eq. 26 at the
+        junctions); ``symmetric`` says whether that keeps ``K_ff`` symmetric.
         """
         k9 = k.reshape(9, -1)
-        diag = (self.incidence @ k9.T).T                       # (9, nnodes)
-        if ss_extra is not None and len(elems):
-            ex = ss_extra.reshape(9, -1)
-            nodes = self.t0[elems]
-            for i in range(9):                                 # 9 entries, not members
-                diag[i] += np.bincount(nodes, ex[i], minlength=self.nnodes)
-        if self.odirect:
-            data = np.concatenate((diag.ravel(), -k9.ravel()))[self.perm]
-        else:
-            dvals = diag.ravel()[self.dkeep]
-            ovals = -k9.ravel()[self.osrc]
-            data = np.bincount(np.concatenate((self.dslot, self.oslot)),
-                               weights=np.concatenate((dvals, ovals)), minlength=self.nnz)
-        return csr_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+        src = np.empty(self.nsrc)
+        diag = src[:9 * self.nfn].reshape(self.nfn, 9)
+        diag[...] = self.incidence @ k9.T                      # sum of k at each node
+        if ss_extra is not None and start_nodes is not None and len(start_nodes):
+            inc = self._extra_incidence(start_nodes)
+            diag += inc @ ss_extra.reshape(9, -1).T
+        np.negative(k9[:, self.internal].T, out=src[9 * self.nfn:].reshape(-1, 9))
+        return Tangent(self, src, symmetric)
+
+    def matrix(self, k, ss_extra=None, start_nodes=None):
+        """The full CSR matrix of :meth:`assemble`."""
+        return self.assemble(k, ss_extra, start_nodes, symmetric=False).full
+
+
+class Tangent:
+    """``K_ff`` on a :class:`Pattern`: built on demand as the full CSR matrix
+    (SuperLU, products) or as the upper triangle of its symmetric part in CSC
+    form (QDLDL)."""
+
+    def __init__(self, pattern, src, symmetric):
+        self.pattern = pattern
+        self.src = src
+        self.symmetric = symmetric
+        self.shape = (pattern.n, pattern.n)
+        self._full = self._upper = None
+
+    def _gather(self, src, lower):
+        p = self.pattern
+        if p.direct:
+            return src[p.lower_perm if lower else p.perm]
+        return (p.lower_gather if lower else p.gather) @ src
+
+    @property
+    def full(self):
+        """``K_ff`` as CSR."""
+        if self._full is None:
+            p = self.pattern
+            self._full = csr_matrix((self._gather(self.src, False), p.indices, p.indptr),
+                                    shape=self.shape)
+        return self._full
+
+    @property
+    def upper(self):
+        """Upper triangle of ``(K + K^T) / 2`` as CSC (the lower one in CSR order)."""
+        if self._upper is None:
+            p = self.pattern
+            src = self.src
+            if not self.symmetric:             # only the diagonal blocks are not
+                src = src.copy()
+                d = src[:9 * p.nfn].reshape(p.nfn, 9)
+                d[...] = 0.5 * (d + d[:, _T9])
+            self._upper = csc_matrix((self._gather(src, True), p.lower_indices,
+                                      p.lower_indptr), shape=self.shape)
+        return self._upper
+
+    def diagonal(self):
+        return self.src[self.pattern.diag_src]
+
+    def shifted(self, shift):
+        """``K + diag(shift)`` on the same pattern."""
+        src = self.src.copy()
+        src[self.pattern.diag_src] += shift            # one source per DOF
+        return Tangent(self.pattern, src, self.symmetric)
+
+    def __matmul__(self, v):
+        if self._full is None and self.symmetric:     # K = U + U^T - diag(U)
+            U = self.upper
+            return U @ v + U.T @ v - self.diagonal() * v
+        return self.full @ v
+
+    def toarray(self):
+        return self.full.toarray()

@@ -16,8 +16,10 @@ Backends (``solve(..., linear_solver=...)``):
 * ``"auto"`` (default) — QDLDL when it is installed, else SuperLU.
 """
 import numpy as np
+from scipy.sparse import triu
 from scipy.sparse.linalg import splu
 
+from .assembly import Tangent
 from .errors import SolveError
 
 
@@ -42,53 +44,78 @@ class LinearSolver:
         self.backend = "qdldl" if backend == "auto" and _have_qdldl() else (
             "superlu" if backend == "auto" else backend)
         self._qd = None
-        self.pattern = pattern      # assembly.Pattern, for the symmetric part
+        self.pattern = pattern      # assembly.Pattern of the tangents (or None)
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
 
-    def solve(self, K, rhs, symmetric=False):
+    def solve(self, K, rhs, symmetric=None, rtol=1e-13):
         """Solve ``K du = rhs``; a singular ``K`` raises :class:`SolveError`.
 
-        ``symmetric`` says that ``K`` is known to be symmetric (the caller knows
-        from the formulation); otherwise the QDLDL path uses GMRES.
+        ``K`` is an :class:`~skfem_peel.assembly.Tangent` (which knows whether
+        it is symmetric) or a SciPy sparse matrix, then ``symmetric`` says
+        whether it is (otherwise the QDLDL path uses GMRES).  ``rtol`` is the
+        relative accuracy GMRES needs (Newton's forcing term); direct solves
+        are exact to round-off.
         """
         self.calls += 1
+        T = K if isinstance(K, Tangent) else _Matrix(K, bool(symmetric))
         if self.backend == "qdldl":
-            du = self._qdldl(K, rhs, symmetric)
+            du = self._qdldl(T, rhs, rtol)
             if du is not None:
                 return du
             self.fallbacks += 1
-        return _superlu(K, rhs)
+        return _superlu(T.full, rhs)
 
-    def _qdldl(self, K, rhs, sym):
+    def _qdldl(self, T, rhs, rtol):
         import qdldl
 
-        M = K if sym else (self.pattern.symmetric_part(K) if self.pattern is not None
-                           else 0.5 * (K + K.T))
+        U = T.upper                     # upper triangle of the symmetric part, CSC
         try:
             if self._qd is None:
-                self._qd = qdldl.Solver(M)
+                self._qd = qdldl.Solver(U, upper=True)
             else:
-                self._qd.update(M)
+                try:
+                    self._qd.update(U, upper=True)
+                except Exception:       # another pattern (plain matrices): start over
+                    self._qd = qdldl.Solver(U, upper=True)
             D = self._qd.factors()[1]
-        except Exception:               # structurally singular, pattern change, ...
+        except Exception:               # structurally singular, ...
             self._qd = None
             return None
         if not (np.all(np.isfinite(D)) and np.all(D > 0)):
             return None                 # not positive definite: no LDL^T without pivoting
-        if sym:
+        if T.symmetric:
             du = self._qd.solve(rhs)
         else:
             from scipy.sparse.linalg import LinearOperator, gmres
 
-            prec = LinearOperator(K.shape, matvec=self._qd.solve, dtype=float)
-            du, info = gmres(K, rhs, M=prec, rtol=1e-13, atol=0.0, restart=30, maxiter=5)
+            prec = LinearOperator(T.shape, matvec=self._qd.solve, dtype=float)
+            du, info = gmres(T.full, rhs, M=prec, rtol=rtol, atol=0.0, restart=30,
+                             maxiter=5)
             if info != 0:
                 return None
-        res = np.linalg.norm(K @ du - rhs)
-        if not np.isfinite(res) or res > 1e-10 * max(np.linalg.norm(rhs), 1e-300):
+        res = np.linalg.norm(T @ du - rhs)
+        if not np.isfinite(res) or res > max(10 * rtol, 1e-10) * max(np.linalg.norm(rhs),
+                                                                    1e-300):
             return None
         return du
+
+
+class _Matrix:
+    """A plain sparse matrix with the interface of a Tangent."""
+
+    def __init__(self, K, symmetric):
+        self.full = K.tocsr()
+        self.symmetric = symmetric
+        self.shape = K.shape
+
+    @property
+    def upper(self):
+        M = self.full if self.symmetric else 0.5 * (self.full + self.full.T)
+        return triu(M, format="csc")
+
+    def __matmul__(self, v):
+        return self.full @ v
 
 
 def _superlu(K, rhs):
@@ -100,4 +127,3 @@ def _superlu(K, rhs):
     if not np.all(np.isfinite(du)):
         raise SolveError("singular tangent (non-finite correction)", status="singular")
     return du
-

@@ -121,6 +121,7 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
             xn = x - phi / g                                     # eq. 22
         l_scale = L0 + x
         bad = ~np.isfinite(xn) | (xn < lo) | (xn > hi) | (g >= 0)
+        newton_ok = ~bad
         if bad.any():
             fallback = np.where(np.isfinite(hi), 0.5 * (lo + hi),
                                 lo + np.maximum(2.0 * (x - lo), 0.1 * l_scale))
@@ -128,10 +129,11 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
         xn = np.where(phi == 0, x, xn)                           # exact root: keep it
         step = np.abs(xn - x)
         x = xn
-        # converged: a step at the round-off level of phi (Newton then only
-        # jumps between neighbouring floats), phi at round-off, or a closed bracket
-        done = (step <= rtol * l_scale) | (np.abs(phi) <= 1e-14 * Jb) | (
-            np.isfinite(hi) & (hi - lo <= rtol * l_scale))
+        # converged: a Newton step so small that the next one (its square,
+        # relative to the length) is at round-off, a step at the round-off
+        # level of phi, phi at round-off, or a closed bracket
+        done = ((newton_ok & (step <= 1e-8 * l_scale)) | (step <= rtol * l_scale)
+                | (np.abs(phi) <= 1e-14 * Jb) | (np.isfinite(hi) & (hi - lo <= rtol * l_scale)))
         if done.any():
             out[pos_of[done]] = x[done]
             bounds[0, pos_of[done]], bounds[1, pos_of[done]] = lo[done], hi[done]

@@ -156,8 +156,8 @@ class Problem:
         return ev.R[self.free_comp, self.free_node]
 
     def tangent(self, x, ev):
-        """Reduced tangent ``K_ff`` and whether it is symmetric (it is, but for
-        moving fronts under the paper's criterion)."""
+        """Reduced tangent ``K_ff`` (an :class:`~skfem_peel.assembly.Tangent`;
+        symmetric but for moving fronts under the paper's criterion)."""
         m = self.model
         k = tangent_blocks(ev.ms, self.N_floor)
         corr = None
@@ -167,7 +167,7 @@ class Problem:
                                            ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
                                            ev.moving)
         symmetric = corr is None or self.formulation == "consistent"
-        return self.pattern.matrix(k, corr, m.peel_elem), symmetric
+        return self.pattern.assemble(k, corr, self.start_p, symmetric)
 
     def place_prescribed(self, x, tau):
         m = self.model
@@ -265,10 +265,12 @@ def newton(problem, state, tau, cfg, x0=None):
             res, x, ev, r = anchor
             state = state.copy(slack=ev.ms["slack"].copy())
             semi = False
-        K, symmetric = problem.tangent(x, ev)
+        K = problem.tangent(x, ev)
+        # inexact Newton: an iterative solve only needs to beat the tolerance
+        eta = min(1e-4, max(1e-13, 1e-2 * tol / res))
         if watch and mu == 0.0:
             try:
-                du = problem.linear.solve(K, -r, symmetric)
+                du = problem.linear.solve(K, -r, rtol=eta)
             except SolveError:
                 du = None
             if du is not None:
@@ -295,11 +297,11 @@ def newton(problem, state, tau, cfg, x0=None):
             # the full step failed: damp from the best iterate
             res, x, ev, r = anchor
             watch = False
-            K, symmetric = problem.tangent(x, ev)
+            K = problem.tangent(x, ev)
         while True:
-            Kmu = problem.pattern.with_diagonal(K, mu * problem.D) if mu > 0 else K
+            Kmu = K.shifted(mu * problem.D) if mu > 0 else K
             try:
-                du = problem.linear.solve(Kmu, -r, symmetric)
+                du = problem.linear.solve(Kmu, -r, rtol=eta)
             except SolveError as exc:
                 if not damping or mu >= MU_MAX:
                     raise SolveError(f"{exc} at {_weakest(problem, K)}",
