@@ -266,8 +266,9 @@ def newton(problem, state, tau, cfg, x0=None):
             state = state.copy(slack=ev.ms["slack"].copy())
             semi = False
         K = problem.tangent(x, ev)
-        # inexact Newton: an iterative solve only needs to beat the tolerance
-        eta = min(1e-4, max(1e-13, 1e-2 * tol / res))
+        # inexact Newton: an iterative solve needs a relative accuracy of the
+        # order of the residual reduction so far (keeps the quadratic rate)
+        eta = min(1e-4, max(1e-13, 1e-2 * res / residuals[0]))
         if watch and mu == 0.0:
             try:
                 du = problem.linear.solve(K, -r, rtol=eta)
