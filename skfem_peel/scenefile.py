@@ -37,7 +37,7 @@ SOLVER_KEYS = {"increments": ("int>0", 100), "formulation": ("str", "paper"),
                "max_cutbacks": ("int>=0", 8), "tension_only": ("str", "stop"),
                "regularization": ("float>=0", 1e-8), "max_step": ("float>0", None),
                "damping": ("bool", True), "linear_solver": ("str", "auto"),
-               "store": ("str", "full")}
+               "store": ("str", "full"), "rtol": ("float>0", None)}
 #: Output choices of ``skfem-peel run``: name -> (kind, default).
 OUTPUT_KEYS = {"vtk": ("bool", True), "prefix": ("str", "peel"),
                "every": ("int>0", 1), "plot": ("bool", True),
@@ -391,6 +391,11 @@ class _Loader:
                           + ", ".join(allowed))
         if sv["max_step"] is None:
             del sv["max_step"]
+        if sv["rtol"] is None:
+            del sv["rtol"]
+        elif not sv["rtol"] < 1:
+            self.fail(("solver", "rtol"), f"{sv['rtol']} is not below 1 (a relative "
+                      "error of the force curve)")
         ov = out["output"]
         if sv["store"] == "history" and (ov["vtk"] or ov["render"]):
             self.fail(("solver", "store"), "store = \"history\" keeps no member "

@@ -485,7 +485,7 @@ def _detach(problem, state, s_end, tau, cfg):
 def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
           max_cutbacks=8, tension_only="stop", regularization=1e-8,
           damping=True, max_step=None, linear_solver="auto", store="full",
-          callback=None):
+          callback=None, rtol=None):
     """Solve the displacement-controlled peeling problem of ``scene``.
 
     Parameters
@@ -494,7 +494,17 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         A :class:`~skfem_peel.Scene` (or an already compiled model).
     increments
         Number of equal increments of the load-path parameter from 0 to its
-        end (1 for a straight ramp).
+        end (1 for a straight ramp); with ``rtol``, the fewest increments
+        (the largest step is ``1 / increments`` of the path).
+    rtol
+        Adaptive increments (default ``None``: equal ones): the step follows
+        an estimate of the error of the piecewise-linear force-displacement
+        curve of the prescribed nodes, ``h2^2 |s2 - s1| / (4 (h1 + h2))``
+        (slopes ``s1, s2`` over the last two steps ``h1, h2``), kept at
+        ``rtol`` times the largest reaction: small steps where a front starts
+        or stops (kinks), large ones on smooth stretches.  A step whose
+        estimate exceeds twice the target is redone smaller
+        (``Result.rejected_steps``).
     formulation
         "paper" (eq. 15, default: what the paper computes) or "consistent"
         (the energy-consistent criterion of the notes).
@@ -536,6 +546,8 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
 
     model = scene.compile() if hasattr(scene, "compile") else scene
     n_inc = _positive_int(increments, "increments")
+    if rtol is not None and not (np.isfinite(rtol) and 0 < rtol < 1):
+        raise SceneError(f"rtol must be a number between 0 and 1, got {rtol!r}")
     problem = Problem(model, formulation, tension_only, regularization, linear_solver)
     if max_step is None:
         max_step = float(np.max(model.l0))
@@ -545,29 +557,88 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     ev0 = problem.evaluate(state.x, state)
     result = Result(model, problem, store)
     result._append(state, ev0, NewtonStats(0, [0.0]), 0, np.zeros(0, np.int64))
-    taus = np.linspace(0.0, model.t_end, n_inc + 1)
-    for n in range(1, n_inc + 1):
-        previous = state
-        try:
-            state, ev, stats, cuts = _advance(problem, state, taus[n], cfg, max_cutbacks)
-        except SolveError as exc:
-            result._stop(exc.status, f"increment {n} (t = {taus[n]:.6g}): {exc}", n)
-            break
+    result.rejected_steps = 0
+
+    def accept(n, previous, state, ev, stats, cuts):
+        """Book a converged increment; False if the run must stop."""
         state.velocity = (state.x - previous.x) / (state.t - previous.t)
         el = None if problem.slack else _compressed(problem, ev, cfg.tol)
         if el is not None:
-            result._stop("slack", f"increment {n} (t = {taus[n]:.6g}): "
+            result._stop("slack", f"increment {n} (t = {state.t:.6g}): "
                          f"{model.describe_elem(el)} went into compression "
                          f"(lambda_e = {ev.ms['lam_e'][el]:.6g}); tension-only members "
                          "cannot carry it (use tension_only='slack')", n)
-            break
+            return False
         for e in stats.events:
             e["increment"] = n
         stats.cutbacks = cuts
         result._append(state, ev, stats, cuts, problem.mechanism_nodes(ev))
         if callback is not None:
             callback(n, state, ev, stats)
+        return True
+
+    def step(n, state, tau):
+        try:
+            return _advance(problem, state, tau, cfg, max_cutbacks)
+        except SolveError as exc:
+            result._stop(exc.status, f"increment {n} (t = {tau:.6g}): {exc}", n)
+            return None
+
+    T = model.t_end
+    if rtol is None:                                     # equal increments
+        taus = np.linspace(0.0, T, n_inc + 1)
+        for n in range(1, n_inc + 1):
+            out = step(n, state, taus[n])
+            if out is None or not accept(n, state, *out):
+                break
+            state = out[0]
+        return result
+    # adaptive increments: the error of the piecewise-linear reaction curve
+    # of the prescribed nodes, h2^2 |s2 - s1| / (4 (h1 + h2)) for slopes s1,
+    # s2 over the last two steps h1, h2, is kept near rtol * max |F|
+    presc = np.unique(problem.presc_node)
+    h_max, h_min = T / n_inc, T * 1e-9
+    h = min(h_max, T * 1e-5)          # the first step has no error estimate
+    ts, Fs = [0.0], [ev0.R[:, presc].copy()]
+    F_scale = float(np.linalg.norm(Fs[0]))
+    n = 0
+    while state.t < T * (1 - 1e-14):
+        if n >= MAX_ADAPTIVE_STEPS:
+            result._stop("diverged", f"increment {n + 1} (t = {state.t:.6g}): more than "
+                         f"{MAX_ADAPTIVE_STEPS} adaptive increments (rtol {rtol:g} too "
+                         "small?)", n + 1)
+            break
+        tau = min(state.t + h, T)
+        if T - tau < 0.01 * h:
+            tau = T
+        out = step(n + 1, state, tau)
+        if out is None:
+            break
+        F = out[1].R[:, presc]
+        h2 = tau - state.t
+        F_scale = max(F_scale, float(np.linalg.norm(F)))
+        fac = 1.0
+        if len(ts) >= 2:
+            h1 = ts[-1] - ts[-2]
+            e = h2 ** 2 * float(np.linalg.norm((F - Fs[-1]) / h2 - (Fs[-1] - Fs[-2]) / h1)) / (
+                4.0 * (h1 + h2))
+            target = max(rtol * F_scale, 10.0 * cfg.tol)    # nothing below the tolerance
+            if e > 2.0 * target and h2 > h_min:          # redo the step smaller
+                result.rejected_steps += 1
+                h = max(h2 * max(0.2, 0.9 * np.sqrt(target / e)), h_min)
+                continue
+            fac = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 * np.sqrt(target / e)))
+        n += 1
+        if not accept(n, state, *out):
+            break
+        state = out[0]
+        ts.append(tau)
+        Fs.append(F.copy())
+        h = min(h_max, max(h2 * fac, h_min))
     return result
+
+
+MAX_ADAPTIVE_STEPS = 100000
 
 
 def _positive_int(v, what):

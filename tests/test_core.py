@@ -214,3 +214,48 @@ def test_formulations_agree_to_first_order_in_strain():
         assert a != b and abs(a - b) / a < rel
     with pytest.raises(ValueError, match="unknown formulation"):
         sp.solve(double_peel("I")[0], formulation="kendall")
+
+
+def _case_III_exact(scene, apex, arms, U, t):
+    """Exact apex force of Case III at the increasing path parameters ``t``."""
+    from references import single_strip_step
+    X_s = scene.nodes[apex]
+    F = np.zeros((t.size, 3))
+    for front, n_p in arms:
+        l0 = np.linalg.norm(front - X_s)
+        lp = 0.0
+        for k, tk in enumerate(t):
+            xs = X_s + U * tk
+            lp = single_strip_step(lp, xs, front, n_p, l0, E, A, B, J)
+            F[k] += strip_force(lp, xs, front, n_p, l0, E, A)
+    return F
+
+
+def test_adaptive_increments_meet_rtol_on_the_exact_curve():
+    """rtol: the piecewise-linear curve of the adaptive run stays within a few
+    rtol of the exact Case III curve, with far fewer increments than equal
+    steps need; the load points themselves are exact."""
+    scene, apex, arms, U = double_peel("III")
+    rtol = 1e-3
+    res = sp.solve(scene, increments=10, rtol=rtol)
+    assert res.ok and res.t[-1] == 1.0 and np.all(np.diff(res.t) > 0)
+    F = np.linalg.norm(res.reaction(apex), axis=1)
+    F_at = np.linalg.norm(_case_III_exact(scene, apex, arms, U, res.t), axis=1)
+    np.testing.assert_allclose(F, F_at, rtol=1e-9, atol=1e-12)
+    grid = np.union1d(np.linspace(0.0, 1.0, 4001), res.t)
+    F_ref = np.linalg.norm(_case_III_exact(scene, apex, arms, U, grid), axis=1)
+    err = np.max(np.abs(np.interp(grid, res.t, F) - F_ref)) / F_ref.max()
+    assert err < 5 * rtol
+    uni = sp.solve(scene, increments=res.n_increments)
+    F_u = np.linalg.norm(uni.reaction(apex), axis=1)
+    err_u = np.max(np.abs(np.interp(grid, uni.t, F_u) - F_ref)) / F_ref.max()
+    assert err < 0.1 * err_u                   # same number of solves, 10x better
+    # the largest step is 1/increments of the path
+    assert np.max(np.diff(res.t)) <= 0.1 + 1e-12
+
+
+def test_adaptive_rtol_is_checked():
+    scene = double_peel("III")[0]
+    for bad in (0.0, -1e-3, 2.0, float("nan")):
+        with pytest.raises(sp.SceneError, match="rtol"):
+            sp.solve(scene, rtol=bad)
