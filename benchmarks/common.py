@@ -143,7 +143,9 @@ class Instrument:
     Wraps (monkeypatches, for the duration of a ``with`` block) the functions
     ``skfem_peel.solver`` calls: the return map (eqs. 17-22), the element
     kernel (``member_state``, ``tangent_blocks``, ``peel_tangent_correction``),
-    the assembly (``internal_forces``, ``Pattern.matrix``), the linear solve
+    the assembly (``internal_forces``, ``Pattern.assemble`` and the gathers
+    ``Tangent._gather`` that lay the values out for a solver, which run inside
+    the linear solve and are moved to the assembly), the linear solve
     (``LinearSolver.solve``: factorization + solve, with QDLDL's GMRES and
     SuperLU fallbacks), plus ``Problem.evaluate`` / ``Problem.tangent`` as a
     whole.  Times are summed per category; ``calls`` counts the calls.
@@ -154,7 +156,7 @@ class Instrument:
         return self.t.get("setup", 0.0)
 
     KERNEL = ("member_state", "tangent_blocks", "peel_tangent_correction")
-    ASSEMBLY = ("internal_forces", "Pattern.matrix")
+    ASSEMBLY = ("internal_forces", "Pattern.assemble", "Tangent.gather")
 
     def __init__(self, count_return_map=False):
         self.t = {}
@@ -205,7 +207,8 @@ class Instrument:
         for fn in ("return_map", "member_state", "internal_forces", "tangent_blocks",
                    "peel_tangent_correction"):
             self._wrap(solver, fn, fn)
-        self._wrap(assembly.Pattern, "matrix", "Pattern.matrix")
+        self._wrap(assembly.Pattern, "assemble", "Pattern.assemble")
+        self._wrap(assembly.Tangent, "_gather", "Tangent.gather")
         self._wrap(linsolve.LinearSolver, "solve", "linear_solve")
         init, seen = linsolve.LinearSolver.__init__, self.linear_solvers
 
@@ -238,7 +241,7 @@ class Instrument:
         total = total - g("setup", 0.0)
         kernel = sum(g(k, 0.0) for k in self.KERNEL)
         assembly = sum(g(k, 0.0) for k in self.ASSEMBLY)
-        linear = g("linear_solve", 0.0)
+        linear = max(g("linear_solve", 0.0) - g("Tangent.gather", 0.0), 0.0)
         rmap = g("return_map", 0.0)
         return dict(kernel=kernel, assembly=assembly, linear=linear, return_map=rmap,
                     other=max(total - kernel - assembly - linear - rmap, 0.0))

@@ -144,7 +144,8 @@ def observations(res):
                     mr = big["median_run"]
                     per = []
                     for fn in ("member_state", "internal_forces", "tangent_blocks",
-                               "Pattern.matrix", "return_map", "linear_solve"):
+                               "Pattern.assemble", "Tangent.gather", "return_map",
+                               "linear_solve"):
                         c = mr["calls"].get(fn, 0)
                         if c:
                             per.append(f"`{fn}` "

@@ -102,18 +102,6 @@ class Pattern:
         cc, nn = np.nonzero(rd >= 0)
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
         self.diag_src = 9 * fpos[dof_node] + 4 * dof_comp
-        self._extra = (None, None)
-
-    def _extra_incidence(self, start_nodes):
-        """Incidence of the free nodes on the nodes ``start_nodes`` (kept for
-        the next call with the same array)."""
-        if self._extra[0] is not start_nodes:
-            fp = self.fpos[start_nodes]
-            ok = np.nonzero(fp >= 0)[0]
-            inc = coo_matrix((np.ones(ok.size), (fp[ok], ok)),
-                             shape=(self.nfn, start_nodes.size)).tocsr()
-            self._extra = (start_nodes, inc)
-        return self._extra[1]
 
     def assemble(self, k, ss_extra=None, start_nodes=None, symmetric=True):
         """``K_ff`` from symmetric 3x3 blocks ``k`` (3, 3, nelems), as a :class:`Tangent`.
@@ -127,8 +115,11 @@ class Pattern:
         diag = src[:9 * self.nfn].reshape(self.nfn, 9)
         diag[...] = self.incidence @ k9.T                      # sum of k at each node
         if ss_extra is not None and start_nodes is not None and len(start_nodes):
-            inc = self._extra_incidence(start_nodes)
-            diag += inc @ ss_extra.reshape(9, -1).T
+            fp = self.fpos[start_nodes]
+            ok = np.nonzero(fp >= 0)[0]
+            inc = csr_matrix((np.ones(ok.size), (fp[ok], ok)),
+                             shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
+            diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
         np.negative(k9[:, self.internal].T, out=src[9 * self.nfn:].reshape(-1, 9))
         return Tangent(self, src, symmetric)
 

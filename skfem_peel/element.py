@@ -79,14 +79,13 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active)
     With the front moving, ``l_p`` depends on the junction position through
     ``phi(x_s, l_p) = 0``:  ``dl_p/dx_s = -(dphi/dx_s) / g`` (eq. 26), and the
     junction stiffness gains ``(dr/dl_p) (dl_p/dx_s)^T`` with ``r = -N n``.
-    Zero for members that do not peel in this iterate.  ``Jb``, ``dJb``:
+    Only for the members ``active`` (indices or a mask) that peel in this
+    iterate: returns their blocks ``(3, 3, len(idx))``.  ``Jb``, ``dJb``:
     ``J b`` at the front and its slope in ``l_p`` (patterned substrates).
     """
-    m = active.shape[0]
-    out = np.zeros((3, 3, m))
-    idx = np.nonzero(active)[0]
+    idx = np.nonzero(active)[0] if active.dtype == bool else np.asarray(active)
     if idx.size == 0:
-        return out
+        return np.zeros((3, 3, 0))
     sl = (slice(None), idx)
     l, n, c, l_star, lam_e = front_kinematics(x_s[sl], X_e[sl], n_p[sl],
                                               l0[idx], l_p[idx])
@@ -101,5 +100,4 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active)
     dphi_dx = -f_lam / l_star * n - f_c / l * q
     g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJ
     dlp_dx = -dphi_dx / g                          # eq. 26
-    out[:, :, idx] = dr_dlp[:, None, :] * dlp_dx[None, :, :]
-    return out
+    return dr_dlp[:, None, :] * dlp_dx[None, :, :]

@@ -93,6 +93,7 @@ class Problem:
         self.N_floor = regularization * float(np.min(self.EA))
         self.free = m.free_dofs
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
+        self.free_nodes = np.unique(self.free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
@@ -160,14 +161,17 @@ class Problem:
         symmetric but for moving fronts under the paper's criterion)."""
         m = self.model
         k = tangent_blocks(ev.ms, self.N_floor)
-        corr = None
-        if ev.moving.any():
-            Jb, dJb = m.adhesion.Jb(self.all_p, ev.l_p)
-            corr = peel_tangent_correction(np.take(x, self.start_p, axis=1), m.X_e, m.n_p, self.l0_p,
-                                           ev.l_p, self.EA_p, Jb, dJb, self.phi_fn,
-                                           ev.moving)
+        corr, nodes = None, None
+        idx = np.nonzero(ev.moving)[0]
+        if idx.size:
+            Jb, dJb = m.adhesion.Jb(idx, ev.l_p[idx])
+            sel = (slice(None), idx)
+            nodes = self.start_p[idx]
+            corr = peel_tangent_correction(np.take(x, nodes, axis=1), m.X_e[sel], m.n_p[sel],
+                                           self.l0_p[idx], ev.l_p[idx], self.EA_p[idx], Jb,
+                                           dJb, self.phi_fn, np.arange(idx.size))
         symmetric = corr is None or self.formulation == "consistent"
-        return self.pattern.assemble(k, corr, self.start_p, symmetric)
+        return self.pattern.assemble(k, corr, nodes, symmetric)
 
     def place_prescribed(self, x, tau):
         m = self.model
@@ -185,8 +189,7 @@ class Problem:
         taut = (ev.ms["N"] > self.N_floor).astype(float)
         held = (np.bincount(m.t[0], taut, minlength=m.nnodes)
                 + np.bincount(m.t[1], taut, minlength=m.nnodes))
-        free_nodes = np.unique(self.free_node)
-        return free_nodes[held[free_nodes] == 0]
+        return self.free_nodes[held[self.free_nodes] == 0]
 
 
 def _dof_comp_node(dof, dofs):
