@@ -126,12 +126,19 @@ def peak_rss_mb():
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def run_json(args, timeout=None):
+#: glibc malloc settings for the large scaling runs: keep freed memory in the
+#: heap instead of returning every large NumPy temporary to the kernel (each
+#: fresh 10-100 MB array otherwise costs page faults and zeroing)
+MALLOC_ENV = {"MALLOC_MMAP_MAX_": "0", "MALLOC_TRIM_THRESHOLD_": str(2 ** 36)}
+
+
+def run_json(args, timeout=None, env=None):
     """Run ``python benchmarks/<script> args`` in a fresh process (own memory
-    peak, no shared caches) and parse the JSON it prints on its last line."""
+    peak, no shared caches) and parse the JSON it prints on its last line;
+    ``env`` adds environment variables."""
     cmd = [sys.executable] + [str(a) for a in args]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
-                       env=dict(os.environ))
+                       env=dict(os.environ, **(env or {})))
     if p.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{p.stderr[-3000:]}")
     return json.loads(p.stdout.strip().splitlines()[-1])

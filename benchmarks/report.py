@@ -547,9 +547,15 @@ def _scaling_md(sc, figs, outdir):
              "iteration costs: the line-search evaluations, the LM-damping retries, the "
              "active-set restarts for slack members, QDLDL's GMRES and SuperLU fallbacks.  "
              "The split: *kernel* = `member_state` + `tangent_blocks` + "
-             "`peel_tangent_correction`; *assembly* = `internal_forces` + `Pattern.matrix`; "
-             "*fact+solve* = `LinearSolver.solve`; *return map* = `return_map`; *other* = "
-             "the rest (Newton loop, copies, residual norms, `with_diagonal`, bookkeeping).  "
+             "`peel_tangent_correction`; *assembly* = `internal_forces` + `Pattern.assemble` "
+             "+ the gathers that lay the values out for a solver (`Tangent._gather`); "
+             "*fact+solve* = `LinearSolver.solve` without those gathers; *return map* = "
+             "`return_map`; *other* = the rest (Newton loop, copies, residual norms, LM "
+             "shifts, bookkeeping).  Every scaling process runs with glibc's "
+             "`MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=2^36` (freed memory stays in the "
+             "heap, so the large NumPy temporaries of an iteration do not page-fault anew "
+             "each time); the largest onset size is also run with the defaults, side by "
+             "side (table below).  "
              "Split columns in ns per member per iteration; *evals/it* = calls of "
              "`Problem.evaluate` per iteration; *fallbacks* = QDLDL answers not trusted "
              "and redone by SuperLU.")
@@ -567,6 +573,25 @@ def _scaling_md(sc, figs, outdir):
             L.append("")
             L.append(_scaling_rows(sc[proto]))
             L.append("")
+    if sc.get("malloc_default"):
+        L.append("**glibc malloc settings**, same size and protocol, side by side:")
+        L.append("")
+        rows = []
+        for r in sc["malloc_default"]:
+            if "error" in r:
+                continue
+            tuned = [t for t in _ok_runs(sc, r["backend"], "onset")
+                     if t["levels"] == r["levels"]]
+            if not tuned:
+                continue
+            a, b = r["median_run"]["per_iteration"], tuned[0]["median_run"]["per_iteration"]
+            rows.append((g(r["members"]), r["backend"], f"{a / r['members'] * 1e9:.0f}",
+                         f"{b / r['members'] * 1e9:.0f}", f"{a / b:.2f}",
+                         f"{r['rss_peak_mb']:.0f} / {tuned[0]['rss_peak_mb']:.0f}"))
+        L.append(_table(["members", "backend", "default malloc [ns/member/it]",
+                         "tuned [ns/member/it]", "speed-up", "peak RSS default / tuned [MB]"],
+                        rows))
+        L.append("")
     if sc.get("path"):
         L.append(f"**Path** ({cfg['path_increments']} increments, backend auto):")
         L.append("")

@@ -58,19 +58,24 @@ def scaling(quick):
         cfg = dict(onset_levels=[3, 4, 5, 6, 7, 8, 9], peeling_levels=[3, 4, 5, 6, 7, 8],
                    path_levels=[3, 4, 5, 6], onset_increments=3, peeling_increments=6,
                    path_increments=20, repeats={3: 3, 4: 3, 5: 3, 6: 3, 7: 3, 8: 1, 9: 1},
-                   timeout=1800)
+                   timeout=2400)
+        cfg["path_levels"] = [3, 4, 5, 6, 7]
     cfg.update(du=0.1, j_total=1.0, backends=["qdldl", "superlu"])
     from linsolve_probe import have_qdldl
     if not have_qdldl():
         cfg["backends"] = ["superlu"]
     script = HERE / "scaling.py"
 
-    def one(levels, backend, incs, reps):
+    cfg["malloc_env"] = common.MALLOC_ENV
+
+    def one(levels, backend, incs, reps, malloc=True):
         args = [script, "--levels", levels, "--backend", backend, "--increments", incs,
                 "--du", cfg["du"], "--repeats", reps, "--j-total", cfg["j_total"]]
         t0 = time.perf_counter()
         try:
-            r = common.run_json(args, timeout=cfg["timeout"])
+            r = common.run_json(args, timeout=cfg["timeout"],
+                                env=cfg["malloc_env"] if malloc else None)
+            r["malloc_tuned"] = malloc
         except Exception as exc:            # noqa: BLE001  (timeout, crash: report it)
             r = dict(levels=levels, backend=backend, increments=incs,
                      error=f"{type(exc).__name__}: {str(exc)[-300:]}")
@@ -92,6 +97,10 @@ def scaling(quick):
                 out[proto].append(one(lev, b, cfg[f"{proto}_increments"], cfg["repeats"][lev]))
     for lev in cfg["path_levels"]:
         out["path"].append(one(lev, "auto", cfg["path_increments"], 1))
+    # the malloc settings side by side: the largest onset size with glibc's defaults
+    out["malloc_default"] = [one(cfg["onset_levels"][-1], b, cfg["onset_increments"],
+                                 cfg["repeats"][cfg["onset_levels"][-1]], malloc=False)
+                             for b in cfg["backends"][:1]]
     return out
 
 
@@ -209,9 +218,18 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="output directory (default: benchmarks/, "
                     "or benchmarks/quick/ with --quick)")
     ap.add_argument("--dpi", type=int, default=90)
+    ap.add_argument("--report-only", action="store_true",
+                    help="only regenerate RESULTS.md and the figures from results.json")
     a = ap.parse_args(argv)
     out = Path(a.out) if a.out else (HERE / "quick" if a.quick else HERE)
     out.mkdir(parents=True, exist_ok=True)
+    if a.report_only:
+        import report
+        res = json.loads((out / "results.json").read_text())
+        res["observations"] = observations(res)
+        md, figs = report.write(res, out, a.dpi)
+        log(f"wrote {md} and {len(figs)} figures")
+        return
     only = set(a.only.split(","))
     t_start = time.perf_counter()
     res = dict(quick=a.quick, date=datetime.datetime.now().strftime("%Y-%m-%d %H:%M"),
