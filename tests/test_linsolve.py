@@ -54,3 +54,81 @@ def test_backends_agree_on_a_solve_and_bad_name_is_refused():
                                atol=1e-10)
     with pytest.raises(ValueError, match="unknown linear solver"):
         LinearSolver("cholmod")
+
+
+def _peeling_tangent(scene, increments, stop, formulation="paper"):
+    """The tangent of an iterate in increment ``stop`` (fronts moving)."""
+    from skfem_peel.solver import Problem
+    m = scene.compile()
+    seen = {}
+
+    def cb(k, state, ev, stats):
+        if k == stop:
+            seen["state"], seen["ev"] = state, ev
+            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt):
+        sp.solve(m, increments=increments, callback=cb, formulation=formulation,
+                 tension_only="slack")
+    pb = Problem(m, formulation, "slack")
+    x = seen["state"].x
+    return pb, pb.tangent(x, seen["ev"]), seen["ev"]
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_tangent_layouts_agree(formulation):
+    """The full CSR matrix, the upper triangle QDLDL gets and the products of
+    a Tangent are one matrix (moving fronts: non-symmetric for the paper)."""
+    from skfem_peel.build import staple_pin
+    # random orientations: the mirror pairs of the regular pin cancel the
+    # non-symmetric parts of their junction blocks
+    pb, T, ev = _peeling_tangent(staple_pin(contrast=10.0, bc="II", orientation="random",
+                                            seed=1)[0], 50, 30, formulation)
+    assert ev.moving.any()
+    K = T.full.toarray()
+    S = 0.5 * (K + K.T)
+    assert (np.abs(K - K.T).max() > 1e-12) == (formulation == "paper")
+    np.testing.assert_allclose(T.upper.toarray(), np.triu(S), atol=1e-14)
+    v = np.random.default_rng(1).standard_normal(K.shape[0])
+    np.testing.assert_allclose(T @ v, K @ v, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(T.diagonal(), np.diag(K), atol=0)
+    shift = np.linspace(1.0, 2.0, K.shape[0])
+    np.testing.assert_allclose(T.shifted(shift).full.toarray(), K + np.diag(shift),
+                               atol=1e-14)
+    # the two back ends solve it alike
+    b = K @ v
+    for backend in ("qdldl", "superlu"):
+        du = LinearSolver(backend, pb.pattern).solve(T, b, rtol=1e-13)
+        np.testing.assert_allclose(K @ du, b, rtol=0, atol=1e-9 * np.linalg.norm(b))
+
+
+def test_parallel_strips_sum_into_one_slot():
+    """Two strips between the same nodes share CSR slots (the summing gather):
+    the assembled tangent equals the dense sum of the element matrices."""
+    from skfem_peel.element import member_state, tangent_blocks
+    sc = sp.Scene()
+    c = sc.add_node([-1.0, 0.0, 5.0])
+    a = sc.add_node([0.0, 0.0, 4.0])
+    b = sc.add_node([1.0, 0.5, 3.0])
+    d = sc.add_node([2.0, 0.0, 5.0])
+    sc.add_strip(c, a, E=2.0, A=1.0)
+    sc.add_strip(a, b, E=3.0, A=1.0)
+    sc.add_strip(a, b, E=5.0, A=0.5)          # parallel to the first
+    sc.add_strip(b, d, E=4.0, A=1.0)
+    sc.fix(c)
+    sc.prescribe(d, [0.5, 0.0, 1.0])
+    m = sc.compile()
+    from skfem_peel.solver import Problem
+    pb = Problem(m)
+    assert not pb.pattern.direct
+    x = m.X + 0.1 * np.random.default_rng(0).standard_normal(m.X.shape)
+    ms = member_state(x, m.t, m.l0, pb.EA, np.zeros(m.nelems))
+    k = tangent_blocks(ms, 0.0)
+    T = pb.pattern.assemble(k)
+    dense = np.zeros((m.dof.size, m.dof.size))
+    for e in range(m.nelems):
+        i = np.concatenate((m.dof[:, m.t[0, e]], m.dof[:, m.t[1, e]]))
+        ke = k[:, :, e]
+        dense[np.ix_(i, i)] += np.block([[ke, -ke], [-ke, ke]])
+    f = pb.free
+    np.testing.assert_allclose(T.full.toarray(), dense[np.ix_(f, f)], atol=1e-13)
+    np.testing.assert_allclose(T.upper.toarray(), np.triu(dense[np.ix_(f, f)]), atol=1e-13)
