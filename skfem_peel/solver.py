@@ -208,7 +208,7 @@ def newton(problem, state, tau, cfg, x0=None):
     ``sum EA/l0`` at each DOF) is added to the tangent when a step fails to
     lower the residual, is cut by ``max_step`` or meets a singular tangent
     (unloaded or slack members, near-mechanisms at a flat start); ``mu``
-    shrinks by 10 after each full step and is 0 near convergence, so the
+    shrinks by 10 after each step that lowers the residual and is 0 near convergence, so the
     converged state is exact and convergence is quadratic again.
 
     ``cfg`` carries ``tol``, ``max_iter``, ``max_step`` and ``damping``;
@@ -329,8 +329,10 @@ def newton(problem, state, tau, cfg, x0=None):
                     break
             good = cand is not None and cand[0] < res
             if good or not damping or mu >= MU_MAX:
-                if good and cand[4] == 1.0 and not clipped:
-                    mu = 0.0 if mu <= MU_MIN else mu / 10   # the model is good: trust it more
+                if good:          # progress: trust the model more (also after a cut step,
+                    # else a damping term fitted to a bad iterate stays and
+                    # throttles the soft modes of near-mechanisms for good)
+                    mu = 0.0 if mu <= MU_MIN else mu / 10
                 break
             mu = max(10 * mu, MU_MIN)               # no decrease: damp and retry
         if cand is None:
