@@ -719,6 +719,15 @@ second in the second session.  The tables above come from the commit named under
   of `0.01 tol` in the active-set test: 411 -> 279-317 iterations on the 22k path;
   without the band a member at `lambda_e = 1` makes the active set cycle
   (5-level tree, 40 increments: 9 cut-backs, 6 s; with the band: none, 1.4 s).
+* **A stale Levenberg-Marquardt term**: `mu` used to shrink only after a full
+  step; after a backtracked one it stayed, and on slack-laden hierarchies a
+  `mu = 1e-6` then dominated the soft modes of near-mechanisms for the rest of
+  the solve: every step cut to one half, the residual down 20 % per iteration
+  until `max_iter`, then a cut-back (the undamped Newton step from the same
+  iterate: 2.6e-6 -> 8e-8).  Shrinking `mu` after every step that lowers the
+  residual: the first 12 increments of the 87k path 886 -> 474 iterations; the
+  22k path 317 -> 282.  Holding fronts whose peeling flag flips three times (and
+  releasing them if they end with phi > 1e-6 J b): 299 on the 22k path, no gain.
 * **Why Newton needs many iterations when many fronts start together**: in
   the pure peeling increments (no slack) the number of moving fronts grows at
   every iteration (2187 -> 2869 over 8 iterations at 22k members; 2505 -> 9050
@@ -738,10 +747,13 @@ second in the second session.  The tables above come from the commit named under
 * **Page faults**: at 1.4 M members an iteration allocates NumPy temporaries of
   10-100 MB that glibc returns to the kernel on free; the kernels then run
   1.5-3x slower inside a solve than in isolation (`tangent_blocks` 71 vs 37,
-  `Pattern.assemble` 162 vs 46 ns/member).  `MALLOC_MMAP_MAX_=0
+  `Pattern.assemble` 162 vs 46 ns/member, the latter mostly a full-size
+  temporary of the peel-front term, since made compact).  `MALLOC_MMAP_MAX_=0
   MALLOC_TRIM_THRESHOLD_=2^36` keeps the memory: 796 -> 564 ns/member per
-  iteration (see the side-by-side table).  Reusing work buffers inside the
-  kernels would remove the dependence on the allocator.
+  iteration before that change, 1.08-1.17x after it (two runs; see the
+  side-by-side table).
+  Reusing work buffers inside the kernels would remove the dependence on the
+  allocator.
 """
 
 
