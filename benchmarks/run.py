@@ -172,15 +172,16 @@ def observations(res):
                 obs.append("Newton iterations for the 20-increment path grow with N: "
                            + ", ".join(f"{i} at N = {n:,}" for n, i in its)
                            + ".  Two causes: within an increment the set of peeling "
-                           "fronts changes from iterate to iterate (thousands of leaves "
-                           "cross phi = 0 at slightly different loads, each switch a kink in "
-                           "the residual, so Newton stalls in a slow pre-asymptotic phase "
-                           "before converging quadratically), and with "
-                           "tension_only='slack' every change of the slack set restarts "
-                           "Newton for the increment (`solver._solve_step`), which at large "
-                           "N happens many times per increment.  This, not the cost per "
-                           "iteration, is what stands between the code and the 'under a "
-                           "minute at 10^6' goal.")
+                           "fronts grows from iterate to iterate (thousands of leaves "
+                           "cross phi = 0 at slightly different loads; the tangent treats "
+                           "those that have not started as stiff, so each step starts the "
+                           "next ones: a slow pre-asymptotic phase before the quadratic "
+                           "one), and with tension_only='slack' the slack set, handled "
+                           "inside the law for 10 iterations and then by active-set "
+                           "restarts (`solver._solve_step`), still changes many times per "
+                           "increment at large N, with cut-backs where Newton fails.  This, "
+                           "more than the cost per iteration, is what stands between the "
+                           "code and the 'under a minute at 10^6' goal.")
     spd = res.get("speedup")
     if spd:
         for p in spd.get("profile", []):
