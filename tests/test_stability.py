@@ -124,3 +124,20 @@ def test_hierarchy_1e5_members():
     assert res.ok, res.message
     _assert_clean(res)
     assert res.reactions[-1, 2, 0] > 0
+
+
+def test_slack_heavy_hierarchy_settles_without_cutbacks():
+    """A 5-level tree whose leaves peel one after another and unload their
+    siblings (hundreds of slack members): the slack set settles in every
+    increment (members at lambda_e = 1 within the force band do not cycle
+    between slack and taut), equilibrium to tol, slack members carry nothing
+    and no member is in compression beyond the tolerance."""
+    scene, info = hierarchy(levels=5, branching=4, J=1.0 / 4 ** 6, delta=2.0)
+    res = sp.solve(scene, increments=40, store="full", tension_only="slack")
+    assert res.ok, res.message
+    _assert_clean(res)
+    assert res.slack[-1].sum() > 50                      # slack handling exercised
+    assert all(r[-1] <= 1e-8 for r in res.residuals[1:])
+    N = res.axial_force
+    assert np.all(N[res.slack] == 0.0)
+    assert N.min() > -1e-8                                # tension only, to tol
