@@ -124,7 +124,8 @@ class Pattern:
         return Tangent(self, src, symmetric)
 
     def matrix(self, k, ss_extra=None, start_nodes=None):
-        """The full CSR matrix of :meth:`assemble`."""
+        """The full CSR matrix of :meth:`assemble` (``start_nodes``: the nodes
+        of the blocks in ``ss_extra``, not element ids)."""
         return self.assemble(k, ss_extra, start_nodes, symmetric=False).full
 
 
@@ -179,8 +180,8 @@ class Tangent:
         return Tangent(self.pattern, src, self.symmetric)
 
     def __matmul__(self, v):
-        if self._full is None and self.symmetric:     # K = U + U^T - diag(U)
-            U = self.upper
+        if self._full is None and self.symmetric and np.ndim(v) == 1:
+            U = self.upper                             # K = U + U^T - diag(U)
             return U @ v + U.T @ v - self.diagonal() * v
         return self.full @ v
 

@@ -34,10 +34,13 @@ class Progress:
     """``solve`` callback: a tqdm bar with the load-point reaction and how many
     fronts are peeling (nothing when quiet or tqdm is missing)."""
 
-    def __init__(self, model, total, quiet=False):
+    def __init__(self, model, total, quiet=False, adaptive=False):
         from .history import load_node
 
         self.node, self.npeel, self.bar = load_node(model), model.npeel, None
+        self.adaptive, self.t_end = adaptive, model.t_end
+        if adaptive:
+            total = 1000                 # per mille of the load path
         if quiet:
             return
         try:
@@ -57,7 +60,10 @@ class Progress:
         k = int(np.count_nonzero(evaluation.active))
         self.bar.set_postfix_str(f"|R|={R:.4g}, peeling {k}/{self.npeel}, "
                                  f"newton {stats.iterations}", refresh=False)
-        self.bar.update(increment - self.bar.n)
+        if self.adaptive:                # adaptive increments: progress in t
+            self.bar.update(round(1000 * state.t / self.t_end) - self.bar.n)
+        else:
+            self.bar.update(increment - self.bar.n)
 
     def close(self):
         if self.bar is not None:
@@ -118,7 +124,8 @@ def cmd_run(args):
                 skfem_peel_version=__version__, solver=solver)
     write_status(out / "status.json", status="running", **base)
     t0 = time.perf_counter()
-    progress = Progress(model, solver["increments"], args.quiet)
+    progress = Progress(model, solver["increments"], args.quiet,
+                        adaptive=solver.get("rtol") is not None)
     try:
         result = solve(model, callback=progress, **solver)
     except KeyboardInterrupt:

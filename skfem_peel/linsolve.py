@@ -43,7 +43,7 @@ class LinearSolver:
                              "(pip install qdldl, or the 'fast' extra)")
         self.backend = "qdldl" if backend == "auto" and _have_qdldl() else (
             "superlu" if backend == "auto" else backend)
-        self._qd = None
+        self._qd = self._key = None
         self.pattern = pattern      # assembly.Pattern of the tangents (or None)
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
@@ -70,14 +70,16 @@ class LinearSolver:
         import qdldl
 
         U = T.upper                     # upper triangle of the symmetric part, CSC
+        # the symbolic factorization is reused only for the same pattern
+        # (qdldl's update() does not check it)
+        key = T.pattern if isinstance(T, Tangent) else (U.shape, U.indptr.tobytes(),
+                                                        U.indices.tobytes())
         try:
-            if self._qd is None:
+            if self._qd is None or key is not self._key and key != self._key:
                 self._qd = qdldl.Solver(U, upper=True)
+                self._key = key
             else:
-                try:
-                    self._qd.update(U, upper=True)
-                except Exception:       # another pattern (plain matrices): start over
-                    self._qd = qdldl.Solver(U, upper=True)
+                self._qd.update(U, upper=True)
             D = self._qd.factors()[1]
         except Exception:               # structurally singular, ...
             self._qd = None

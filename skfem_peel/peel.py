@@ -106,6 +106,10 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     lo = l_p_n[idx]                            # phi(lo) > 0
     hi = np.full(idx.size, np.inf)             # phi(hi) <= 0 once found
     x = lo.copy() if l_p0 is None else np.maximum(l_p0[idx], lo)
+    if l_p0 is not None and adhesion.any_profile:
+        # patterned substrates: a warm start could jump over a stronger stripe
+        # (phi < 0 between); those fronts start from l_p_n
+        x = np.where(adhesion.profiled[mem], lo, x)
     pos_of = np.arange(idx.size)               # where each working entry goes
     out = np.empty(idx.size)
     bounds = np.empty((2, idx.size))           # final brackets (pinning)

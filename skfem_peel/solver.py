@@ -263,7 +263,7 @@ def newton(problem, state, tau, cfg, x0=None):
             raise SolveError(f"Newton did not converge in {max_iter} iterations "
                              f"(residual {res:.3e} > tol {tol:g}; largest at {worst})",
                              status="diverged")
-        if semi and it >= cfg.semismooth:
+        if semi and it >= min(cfg.semismooth, max_iter // 2):
             # freeze the slack set of the best iterate (same residual there)
             res, x, ev, r = anchor
             state = state.copy(slack=ev.ms["slack"].copy())
@@ -509,7 +509,10 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         ``rtol`` times the largest reaction: small steps where a front starts
         or stops (kinks), large ones on smooth stretches.  A step whose
         estimate exceeds twice the target is redone smaller
-        (``Result.rejected_steps``).
+        (``Result.rejected_steps``, their Newton iterations in
+        ``Result.rejected_iterations``).  A step with a detachment event is
+        always accepted (the force jumps there) and the estimate starts
+        afresh after it; steps are never below ``1e-9`` of the path.
     formulation
         "paper" (eq. 15, default: what the paper computes) or "consistent"
         (the energy-consistent criterion of the notes).
@@ -551,7 +554,9 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
 
     model = scene.compile() if hasattr(scene, "compile") else scene
     n_inc = _positive_int(increments, "increments")
-    if rtol is not None and not (np.isfinite(rtol) and 0 < rtol < 1):
+    if rtol is not None and (isinstance(rtol, (bool, np.bool_))
+                             or not isinstance(rtol, (int, float, np.integer, np.floating))
+                             or not (np.isfinite(rtol) and 0 < rtol < 1)):
         raise SceneError(f"rtol must be a number between 0 and 1, got {rtol!r}")
     problem = Problem(model, formulation, tension_only, regularization, linear_solver)
     if max_step is None:
@@ -562,7 +567,8 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     ev0 = problem.evaluate(state.x, state)
     result = Result(model, problem, store)
     result._append(state, ev0, NewtonStats(0, [0.0]), 0, np.zeros(0, np.int64))
-    result.rejected_steps = 0
+    result.rejected_steps = 0          # adaptive steps redone smaller
+    result.rejected_iterations = 0     # their Newton iterations (not in newton_iterations)
 
     def accept(n, previous, state, ev, stats, cuts):
         """Book a converged increment; False if the run must stop."""
@@ -608,9 +614,9 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
     F_scale = float(np.linalg.norm(Fs[0]))
     n = 0
     while state.t < T * (1 - 1e-14):
-        if n >= MAX_ADAPTIVE_STEPS:
+        if n + result.rejected_steps >= MAX_ADAPTIVE_STEPS:
             result._stop("diverged", f"increment {n + 1} (t = {state.t:.6g}): more than "
-                         f"{MAX_ADAPTIVE_STEPS} adaptive increments (rtol {rtol:g} too "
+                         f"{MAX_ADAPTIVE_STEPS} adaptive steps tried (rtol {rtol:g} too "
                          "small?)", n + 1)
             break
         tau = min(state.t + h, T)
@@ -623,13 +629,15 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         h2 = tau - state.t
         F_scale = max(F_scale, float(np.linalg.norm(F)))
         fac = 1.0
-        if len(ts) >= 2:
+        event = bool(out[2].events)      # a strip detached: the force jumps there
+        if len(ts) >= 2 and not event:
             h1 = ts[-1] - ts[-2]
             e = h2 ** 2 * float(np.linalg.norm((F - Fs[-1]) / h2 - (Fs[-1] - Fs[-2]) / h1)) / (
                 4.0 * (h1 + h2))
             target = max(rtol * F_scale, 10.0 * cfg.tol)    # nothing below the tolerance
-            if e > 2.0 * target and h2 > h_min:          # redo the step smaller
+            if e > 2.0 * target and h2 > h_min * (1 + 1e-6):   # redo the step smaller
                 result.rejected_steps += 1
+                result.rejected_iterations += out[2].iterations
                 h = max(h2 * max(0.2, 0.9 * np.sqrt(target / e)), h_min)
                 continue
             fac = 2.0 if e == 0 else min(2.0, max(0.2, 0.9 * np.sqrt(target / e)))
@@ -637,6 +645,8 @@ def solve(scene, increments=100, formulation="paper", tol=1e-8, max_iter=25,
         if not accept(n, state, *out):
             break
         state = out[0]
+        if event:                        # no slope across the jump: start afresh
+            ts, Fs = [], []
         ts.append(tau)
         Fs.append(F.copy())
         h = min(h_max, max(h2 * fac, h_min))

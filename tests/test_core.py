@@ -256,6 +256,18 @@ def test_adaptive_increments_meet_rtol_on_the_exact_curve():
 
 def test_adaptive_rtol_is_checked():
     scene = double_peel("III")[0]
-    for bad in (0.0, -1e-3, 2.0, float("nan")):
+    for bad in (0.0, -1e-3, 2.0, float("nan"), "0.01", [1e-3], True):
         with pytest.raises(sp.SceneError, match="rtol"):
             sp.solve(scene, rtol=bad)
+
+
+def test_adaptive_increments_through_detachments():
+    """Detachments make the force jump: those steps are accepted as events and
+    the run ends (it used to retry the same step forever at h_min)."""
+    from skfem_peel.build import staple_pin
+    scene = staple_pin(contrast=10.0, bc="I", bonded_length=5.0)[0]
+    res = sp.solve(scene, increments=50, rtol=1e-2)
+    assert res.ok, res.message
+    assert res.t[-1] == pytest.approx(res.model.t_end) and len(res.detachments) > 0
+    assert res.n_increments < 400 and res.rejected_steps < 100
+    assert res.rejected_iterations >= 0

@@ -26,6 +26,16 @@ def test_qdldl_on_positive_definite_reuses_symbolic_factorization():
     assert ls.fallbacks == 0 and ls.calls == 3
 
 
+def test_qdldl_refactors_symbolically_for_a_new_pattern():
+    K1, b = _spd(seed=0)
+    K2, _ = _spd(seed=5)                              # another sparsity pattern
+    ls = LinearSolver("qdldl")
+    for K in (K1, K2, K1):
+        x = ls.solve(K, b, symmetric=True)
+        np.testing.assert_allclose(K @ x, b, atol=1e-12)
+    assert ls.fallbacks == 0
+
+
 def test_indefinite_tangent_falls_back_to_superlu():
     K, b = _spd()
     K = (K - sps.eye(K.shape[0]) * 6.0).tocsr()       # symmetric, indefinite
