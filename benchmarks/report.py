@@ -40,6 +40,15 @@ def g(x, digits=3):
 
 # --- figures ----------------------------------------------------------------------------
 
+def _save(fig, path, dpi):
+    """Lay out, write and close a figure; returns its path."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path
+
+
 def fig_workprec(wp, outdir, dpi):
     plt = _plt()
     paths = []
@@ -78,10 +87,7 @@ def fig_workprec(wp, outdir, dpi):
             ax.grid(True, which="both", lw=0.3, alpha=0.5)
         axes[0].legend(loc="best")
         fig.suptitle(title + " — numbers: increments")
-        fig.tight_layout()
-        p = outdir / f"workprec_{key}.png"
-        fig.savefig(p, dpi=dpi)
-        plt.close(fig)
+        p = _save(fig, outdir / f"workprec_{key}.png", dpi)
         paths.append(p)
     # the curves themselves, with a coarse uniform run
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.0))
@@ -101,10 +107,7 @@ def fig_workprec(wp, outdir, dpi):
         ax.set_ylabel("force along the pull")
         ax.set_title("Case III" if key == "case3" else "staple pin BC II, c = 10")
         ax.grid(True, lw=0.3, alpha=0.5)
-    fig.tight_layout()
-    p = outdir / "workprec_curves.png"
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    p = _save(fig, outdir / "workprec_curves.png", dpi)
     paths.append(p)
     return paths
 
@@ -149,10 +152,7 @@ def fig_scaling(sc, outdir, dpi):
         a.grid(True, which="both", lw=0.3, alpha=0.5)
     ax[0].legend(loc="upper left")
     fig.suptitle("Time per Newton iteration on 4-ary hierarchies")
-    fig.tight_layout()
-    p = outdir / "scaling_time.png"
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    p = _save(fig, outdir / "scaling_time.png", dpi)
     paths.append(p)
 
     # split of time per iteration per member
@@ -179,10 +179,7 @@ def fig_scaling(sc, outdir, dpi):
         ax.grid(True, axis="y", lw=0.3, alpha=0.5)
     axes[0][0].set_ylabel("ns per member per Newton iteration")
     axes[0][-1].legend(loc="upper right", fontsize=6)
-    fig.tight_layout()
-    p = outdir / "scaling_split.png"
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    p = _save(fig, outdir / "scaling_split.png", dpi)
     paths.append(p)
 
     # iterations per increment and memory
@@ -214,10 +211,7 @@ def fig_scaling(sc, outdir, dpi):
     ax[2].legend(loc="upper left")
     for a in ax:
         a.grid(True, which="both", lw=0.3, alpha=0.5)
-    fig.tight_layout()
-    p = outdir / "scaling_iterations_memory.png"
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    p = _save(fig, outdir / "scaling_iterations_memory.png", dpi)
     paths.append(p)
     return paths
 
@@ -237,10 +231,7 @@ def fig_speedup(sp_, outdir, dpi):
     ax.set_ylabel("speed-up over the per-element loop\n(total run time)")
     ax.legend(loc="upper left")
     ax.grid(True, axis="y", which="both", lw=0.3, alpha=0.5)
-    fig.tight_layout()
-    p = outdir / "speedup.png"
-    fig.savefig(p, dpi=dpi)
-    plt.close(fig)
+    p = _save(fig, outdir / "speedup.png", dpi)
     return [p]
 
 

@@ -34,7 +34,7 @@ def _have_qdldl():
 class LinearSolver:
     """Factorize-and-solve with a fixed sparsity pattern (one per solve)."""
 
-    def __init__(self, backend="auto", pattern=None):
+    def __init__(self, backend="auto"):
         if backend not in ("auto", "superlu", "qdldl"):
             raise ValueError(f"unknown linear solver {backend!r}; choose 'auto', "
                              "'superlu' or 'qdldl'")
@@ -44,7 +44,6 @@ class LinearSolver:
         self.backend = "qdldl" if backend == "auto" and _have_qdldl() else (
             "superlu" if backend == "auto" else backend)
         self._qd = self._key = None
-        self.pattern = pattern      # assembly.Pattern of the tangents (or None)
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
 

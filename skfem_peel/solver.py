@@ -97,7 +97,7 @@ class Problem:
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
-        self.linear = LinearSolver(linear_solver, self.pattern)
+        self.linear = LinearSolver(linear_solver)
         # axial stiffness scale at each free DOF (for Levenberg-Marquardt damping)
         k_ax = self.EA / m.l0
         d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)

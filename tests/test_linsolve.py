@@ -107,7 +107,7 @@ def test_tangent_layouts_agree(formulation):
     # the two back ends solve it alike
     b = K @ v
     for backend in ("qdldl", "superlu"):
-        du = LinearSolver(backend, pb.pattern).solve(T, b, rtol=1e-13)
+        du = LinearSolver(backend).solve(T, b, rtol=1e-13)
         np.testing.assert_allclose(K @ du, b, rtol=0, atol=1e-9 * np.linalg.norm(b))
 
 
