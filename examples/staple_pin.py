@@ -44,7 +44,10 @@ def run(contrast=10, bc="I", increments=200, theta0=THETA0, store="full", builde
     each pair starts peeling)."""
     build = staple_pin if builder is None else builder
     scene, info = build(n_pairs=N_PAIRS, contrast=contrast, bc=bc, theta0=theta0, **kw)
-    res = _paper.solve(scene, increments, tension_only="slack", store=store)
+    # the backbone runs just above the substrate: junctions pulled down by
+    # their laterals rest on it (frictionless contact) instead of crossing it
+    res = _paper.solve(scene, increments, tension_only="slack", substrate="contact",
+                       store=store)
     node, d = info["loaded"], info["displacement"]
     u = _paper.pull_displacement(res, node, d)
     pairs = _paper.pair_peel(res, N_PAIRS)

@@ -23,9 +23,11 @@ from skfem_peel.sweep import run_one, sweep, write_csv
 def run(seeds=100, increments=50, executor=None):
     params = [dict(orientation="random", seed=s, bc=bc, contrast=10.0)
               for bc in ("I", "II") for s in range(seeds)]
-    # random laterals can be pushed into compression: let them go slack
+    # random laterals can be pushed into compression: let them go slack; the
+    # junctions pulled down onto the substrate rest on it
     return sweep(staple_pin, params, executor=executor,
-                 solve_kwargs=dict(increments=increments, tension_only="slack"))
+                 solve_kwargs=dict(increments=increments, tension_only="slack",
+                                   substrate="contact"))
 
 
 def plot(rows, path):

@@ -179,6 +179,14 @@ class Tangent:
         src[self.pattern.diag_src] += shift            # one source per DOF
         return Tangent(self.pattern, src, self.symmetric)
 
+    def with_node_blocks(self, nodes, blocks):
+        """``K`` plus the symmetric 3x3 ``blocks`` (3, 3, k) on the diagonal
+        blocks of ``nodes`` (k,) (entries of prescribed DOFs are dropped)."""
+        src = self.src.copy()
+        d = src[:9 * self.pattern.nfn].reshape(self.pattern.nfn, 9)
+        np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
+        return Tangent(self.pattern, src, self.symmetric)
+
     def __matmul__(self, v):
         if self._full is None and self.symmetric and np.ndim(v) == 1:
             U = self.upper                             # K = U + U^T - diag(U)

@@ -46,6 +46,7 @@ class LinearSolver:
         self._qd = self._key = None
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
+        self.factorizations = 0     # numeric factorizations (QDLDL and SuperLU)
 
     def solve(self, K, rhs, symmetric=None, rtol=1e-13):
         """Solve ``K du = rhs``; a singular ``K`` raises :class:`SolveError`.
@@ -63,9 +64,31 @@ class LinearSolver:
             if du is not None:
                 return du
             self.fallbacks += 1
+        self.factorizations += 1
         return _superlu(T.full, rhs)
 
-    def _qdldl(self, T, rhs, rtol):
+    def solve_spd(self, K, rhs):
+        """Solve ``K du = rhs`` for a symmetric ``K`` that should be positive
+        definite (the Hessian of a convex energy); returns ``(du, pd)``.
+
+        ``pd`` is True when the factorization proved ``K`` positive definite
+        (QDLDL: every pivot positive), False when it proved it is not (then
+        ``du`` is None: the caller shifts ``K``), None when the back end cannot
+        tell (SuperLU: the caller checks the curvature of ``du``).  A singular
+        ``K`` raises :class:`SolveError` with SuperLU.
+        """
+        self.calls += 1
+        self.factorizations += 1
+        T = K if isinstance(K, Tangent) else _Matrix(K, True)
+        if self.backend == "qdldl":
+            if self._factor(T):
+                return self._qd.solve(rhs), True
+            return None, False
+        return _superlu(T.full, rhs), None
+
+    def _factor(self, T):
+        """QDLDL factorization of the upper triangle of ``T``; True when every
+        pivot is positive (a positive definite matrix)."""
         import qdldl
 
         U = T.upper                     # upper triangle of the symmetric part, CSC
@@ -82,8 +105,12 @@ class LinearSolver:
             D = self._qd.factors()[1]
         except Exception:               # structurally singular, ...
             self._qd = None
-            return None
-        if not (np.all(np.isfinite(D)) and np.all(D > 0)):
+            return False
+        return bool(np.all(np.isfinite(D)) and np.all(D > 0))
+
+    def _qdldl(self, T, rhs, rtol):
+        self.factorizations += 1
+        if not self._factor(T):
             return None                 # not positive definite: no LDL^T without pivoting
         if T.symmetric:
             du = self._qd.solve(rhs)

@@ -46,6 +46,21 @@ def phi_consistent(lam_e, c, EA, Jb):
 CRITERIA = {"paper": phi_paper, "consistent": phi_consistent}
 
 
+def blend(s):
+    """``(1 - s) phi_consistent + s phi_paper`` (and its partials): the
+    criterion of a continuation from the consistent form (``s = 0``) to the
+    paper's (``s = 1``)."""
+    if s == 0.0:
+        return phi_consistent
+    if s == 1.0:
+        return phi_paper
+
+    def phi_blend(lam_e, c, EA, Jb):
+        a, b = phi_consistent(lam_e, c, EA, Jb), phi_paper(lam_e, c, EA, Jb)
+        return tuple((1.0 - s) * u + s * v for u, v in zip(a, b))
+    return phi_blend
+
+
 def criterion(formulation):
     """The peel function for ``formulation`` ("paper" or "consistent")."""
     try:

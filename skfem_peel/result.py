@@ -29,7 +29,9 @@ class Result:
         self._x, self._R, self._N, self._lam = [], [], [], []
         self._xp, self._Rp = [], []
         self.newton_iterations, self.residuals, self.cutbacks = [], [], []
+        self.factorizations = []     # numeric factorizations per increment
         self._detached, self.events, self.mechanisms = [], [], []
+        self.contact_nodes = []      # per increment: free nodes resting on the substrate
         self._slack = []
         self._adhesion = model.adhesion
 
@@ -41,6 +43,8 @@ class Result:
             self._slack.append(state.slack.copy())
         self.events.extend(stats.events)
         self.mechanisms.append(mechanism_nodes)
+        cn = getattr(ev, "contact_nodes", None)
+        self.contact_nodes.append(np.zeros(0, np.int64) if cn is None else cn.copy())
         self._lp.append(state.l_p.copy())
         self._phi.append(ev.phi.copy())
         self._active.append(ev.active.copy())
@@ -52,6 +56,7 @@ class Result:
             self._N.append(ev.ms["N"].copy())
             self._lam.append(ev.ms["lam_e"].copy())
         self.newton_iterations.append(stats.iterations)
+        self.factorizations.append(getattr(stats, "factorizations", 0))
         self.residuals.append(np.array(stats.residuals))
         self.cutbacks.append(cuts)
 

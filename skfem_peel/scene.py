@@ -419,6 +419,14 @@ class Scene:
         Lb = (np.full(n, np.inf) if bonded_length is None else
               _scalars(bonded_length, n, "bonded_length", names=allnames,
                        first=self._n_strips))
+        # J beyond the end of the path: nothing holds a strip whose far
+        # adhesion is zero (its energy falls without bound as it peels)
+        J_far = np.array([j.J[-1] if isinstance(j, Profile) else j for j in Jcol], float)
+        loose = np.nonzero((J_far == 0) & ~np.isfinite(Lb))[0]
+        if loose.size:
+            raise SceneError(f"{what(loose[0])}: J = 0 (at the end of the peel path) and no "
+                             "bonded_length: nothing holds it to the substrate, it would "
+                             "peel off without bound; give J > 0 or a finite bonded_length")
         cols = dict(start=nodes, end=np.full(n, -1, np.int64),
                     E=_scalars(E, n, "E", names=allnames, first=self._n_strips),
                     A=_scalars(A, n, "A", names=allnames, first=self._n_strips),

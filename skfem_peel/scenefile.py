@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .options import OPTIONS, check
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -31,13 +32,11 @@ PEELING_KEYS = ("name", "node", "front", "n_p", "material", "E", "A", "b", "J",
                 "segments", "bonded_length")
 PRESCRIBE_KEYS = ("node", "u", "history")
 FIX_KEYS = ("node",)
-#: Solver settings: name -> (kind, default); passed to :func:`skfem_peel.solve`.
-SOLVER_KEYS = {"increments": ("int>0", 100), "formulation": ("str", "paper"),
-               "tol": ("float>0", 1e-8), "max_iter": ("int>0", 25),
-               "max_cutbacks": ("int>=0", 8), "tension_only": ("str", "stop"),
-               "regularization": ("float>=0", 1e-8), "max_step": ("float>0", None),
-               "damping": ("bool", True), "linear_solver": ("str", "auto"),
-               "store": ("str", "full"), "rtol": ("float>0", None)}
+#: Solver settings: name -> (kind, default), from :data:`skfem_peel.options.OPTIONS`
+#: (the one table of the solver's names, defaults and ranges).
+SOLVER_KEYS = {name: ({"int": "int>=0" if o.low == 0 else "int>0",
+                       "float": "float>0" if o.low_open else "float>=0"}.get(o.kind, o.kind),
+                      o.default) for name, o in OPTIONS.items()}
 #: Output choices of ``skfem-peel run``: name -> (kind, default).
 OUTPUT_KEYS = {"vtk": ("bool", True), "prefix": ("str", "peel"),
                "every": ("int>0", 1), "plot": ("bool", True),
@@ -367,7 +366,6 @@ class _Loader:
 
     # -- settings ------------------------------------------------------------
     def settings(self, data):
-        from .peel import CRITERIA
 
         out = {}
         for section, spec in (("solver", SOLVER_KEYS), ("output", OUTPUT_KEYS)):
@@ -382,20 +380,13 @@ class _Loader:
                 vals[name] = v
             out[section] = vals
         sv = out["solver"]
-        choices = {"formulation": sorted(CRITERIA), "tension_only": ["stop", "slack"],
-                   "store": ["full", "history"],
-                   "linear_solver": ["auto", "qdldl", "superlu"]}
-        for name, allowed in choices.items():
-            if sv[name] not in allowed:
-                self.fail(("solver", name), f"'{sv[name]}' is not one of "
-                          + ", ".join(allowed))
-        if sv["max_step"] is None:
-            del sv["max_step"]
-        if sv["rtol"] is None:
-            del sv["rtol"]
-        elif not sv["rtol"] < 1:
-            self.fail(("solver", "rtol"), f"{sv['rtol']} is not below 1 (a relative "
-                      "error of the force curve)")
+        for name in list(sv):
+            try:
+                sv[name] = check(name, sv[name])
+            except SceneError as exc:
+                self.fail(("solver", name), str(exc).split(" = ", 1)[-1])
+            if sv[name] is None:
+                del sv[name]
         ov = out["output"]
         if sv["store"] == "history" and (ov["vtk"] or ov["render"]):
             self.fail(("solver", "store"), "store = \"history\" keeps no member "

@@ -212,7 +212,7 @@ def test_formulations_agree_to_first_order_in_strain():
     for Jv, rel in ((1e-6, 1e-3), (1e-2, 1e-1)):
         a, b = run("paper", Jv), run("consistent", Jv)
         assert a != b and abs(a - b) / a < rel
-    with pytest.raises(ValueError, match="unknown formulation"):
+    with pytest.raises(ValueError, match="formulation = 'kendall': expected one of"):
         sp.solve(double_peel("I")[0], formulation="kendall")
 
 

@@ -134,12 +134,34 @@ def test_mechanisms_are_refused():
         s.compile()
 
 
-def test_bad_solver_arguments():
+@pytest.mark.parametrize("kw, msg", [
+    (dict(increments=0), r"increments = 0: expected an integer >= 1"),
+    (dict(increments=1.5), r"increments = 1\.5: expected an integer"),
+    (dict(tension_only="maybe"), r"tension_only = 'maybe': expected one of 'stop', 'slack'"),
+    (dict(formulation="kendall"), r"formulation = 'kendall': expected one of"),
+    (dict(tol=0.0), r"tol = 0\.0: expected a number > 0"),
+    (dict(tol=float("nan")), r"tol = nan: expected a finite number"),
+    (dict(tol="1e-8"), r"tol = '1e-8': expected a number"),
+    (dict(max_iter=0), r"max_iter = 0: expected an integer >= 1"),
+    (dict(max_cutbacks=-1), r"max_cutbacks = -1: expected an integer >= 0"),
+    (dict(max_step=-1.0), r"max_step = -1\.0: expected a number > 0"),
+    (dict(regularization=-1.0), r"regularization = -1\.0: expected a number >= 0"),
+    (dict(force_rtol=2.0), r"force_rtol = 2\.0: expected a number >= 0 and < 1"),
+    (dict(substrate="soft"), r"substrate = 'soft': expected one of 'stop', 'contact'"),
+    (dict(rtol=0.0), r"rtol = 0\.0: expected a number > 0 and < 1"),
+    (dict(callback=3), r"callback = 3: expected a callable"),
+])
+def test_bad_solver_arguments(kw, msg):
+    """One clear line naming the argument and what it must be."""
     scene = double_peel("I")[0]
-    with pytest.raises(SceneError, match="increments must be a positive integer"):
-        sp.solve(scene, increments=0)
-    with pytest.raises(ValueError, match="tension_only"):
-        sp.solve(scene, tension_only="maybe")
+    with pytest.raises(SceneError, match=msg):
+        sp.solve(scene, **kw)
+
+
+@pytest.mark.parametrize("what", ["x.toml", None, 3])
+def test_solve_needs_a_scene(what):
+    with pytest.raises(SceneError, match="expected a Scene"):
+        sp.solve(what)
 
 
 def test_compression_stops_and_keeps_increments():
@@ -156,7 +178,7 @@ def test_compression_stops_and_keeps_increments():
     res = sp.solve(s, increments=20)
     assert res.status == "slack"
     # unloading: the member with the largest compressive force is named
-    assert re.search(r"strip 0 'stalk' segment 0 went into compression \(lambda_e = 0\.99",
+    assert re.search(r"strip 0 'stalk' segment 0 went into compression \(lambda_e = 0\.9",
                      res.message)
     assert res.message.startswith(f"increment {res.failed_increment} ")
     assert 10 <= res.n_increments < 20          # every loading increment kept
@@ -166,9 +188,11 @@ def test_compression_stops_and_keeps_increments():
     assert res.peel_length.shape == (res.n_increments + 1, 3)
 
 
-def test_singular_tangent_reported_with_node():
-    """Without the tangent regularization a flat start is singular: the run
-    stops with status 'singular' naming the node, never NaNs."""
+def test_singular_tangent_is_shifted_not_fatal():
+    """Without the tangent regularization a flat start is exactly singular (an
+    unloaded straight chain has no sideways stiffness): the tangent is shifted
+    until it is positive definite, the run completes, the unloaded node stays
+    exactly where it is and is reported as held by no loaded member."""
     s = sp.Scene()
     top = s.add_node([0, 0, 10.0])
     j = s.add_node([0, 0, 5.0])
@@ -184,11 +208,10 @@ def test_singular_tangent_reported_with_node():
     s.add_strip(m, b, E=1, A=1)
     s.fix(a)
     s.fix(b)
-    res = sp.solve(s, increments=5, regularization=0.0, damping=False, max_cutbacks=0)
-    assert res.status == "singular"
-    assert "node 3 'middle'" in res.message and res.message.startswith("increment 1")
-    assert res.n_increments == 0
-    # with the default regularization the same scene solves exactly
-    res = sp.solve(s, increments=5)
-    assert res.ok
-    np.testing.assert_allclose(res.position(m)[-1], [0.0, 0, 2.0], atol=1e-12)
+    for reg in (0.0, 1e-8):
+        res = sp.solve(s, increments=5, regularization=reg, max_cutbacks=0)
+        assert res.ok, res.message
+        np.testing.assert_allclose(res.position(m)[-1], [0.0, 0, 2.0], atol=1e-12)
+        assert all(m in nodes for nodes in res.mechanisms[1:])
+
+

@@ -60,8 +60,9 @@ def test_documented_example_has_every_key_and_solves():
     np.testing.assert_allclose(np.linalg.norm(strips[3].n_p), 1.0)
     assert strips[2].J == 0.01 and not isinstance(strips[3].J, float)
     assert st["solver"] == dict(increments=40, formulation="paper", tol=1e-8,
-                                max_iter=25, max_cutbacks=8, tension_only="stop",
-                                regularization=1e-8, max_step=5.0, damping=True,
+                                force_rtol=1e-6, max_iter=50, max_cutbacks=8,
+                                tension_only="stop", substrate="stop",
+                                regularization=1e-8, max_step=5.0,
                                 linear_solver="auto", store="full", rtol=0.01)
     assert st["output"]["prefix"] == "peel" and st["title"].startswith("Stalk")
     np.testing.assert_allclose(scene.prescribed[0][0], [10.0, 5.0, 40.0])
@@ -149,9 +150,9 @@ u = [0.0, 0.0, 5.0]
     ('u = [0.0, 0.0, 5.0]', 'u = [0.0, 0.0, 5.0]\n[solver]\nincrements = 0', 20,
      r"solver\.increments: expected an integer >= 1, got 0"),
     ('u = [0.0, 0.0, 5.0]', 'u = [0.0, 0.0, 5.0]\n[solver]\nformulation = "kendall"', 20,
-     r"solver\.formulation: 'kendall' is not one of consistent, paper"),
+     r"solver\.formulation: 'kendall': expected one of 'paper', 'consistent'"),
     ('u = [0.0, 0.0, 5.0]', 'u = [0.0, 0.0, 5.0]\n[solver]\nrtol = 2.0', 20,
-     r"solver\.rtol: 2\.0 is not below 1"),
+     r"solver\.rtol: 2\.0: expected a number > 0 and < 1"),
 ])
 def test_bad_files_name_file_line_and_key(tmp_path, old, new, line, pattern):
     assert old in BASE

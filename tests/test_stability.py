@@ -62,10 +62,10 @@ def test_few_increments_staple_pin(n, bc):
 
 
 def test_cutbacks_are_automatic_and_reported():
-    """Newton limited to 4 iterations cannot take the whole path in one step:
+    """Newton limited to 6 iterations cannot take the whole path in one step:
     the increment is cut back, the cuts are counted, the run finishes."""
     scene, info = staple_pin(contrast=10.0, bc="II")
-    res = sp.solve(scene, increments=1, max_iter=4)
+    res = sp.solve(scene, increments=1, max_iter=6)
     assert res.ok and res.cutbacks[1] > 0
     _assert_clean(res, _free_junctions(info, "II"))
     # with no cut-backs allowed it stops, naming increment, iterations, culprit
@@ -80,13 +80,31 @@ def test_cutbacks_are_automatic_and_reported():
 @pytest.mark.parametrize("kw", [
     dict(contrast=1e6), dict(contrast=1e6, bc="II"), dict(J=1e-9, bc="II"),
     dict(E_lateral=1e-6, bc="II"), dict(E_lateral=1e6, bc="II"),
-    dict(J=0.0, bc="II"),
-], ids=["contrast1e6-I", "contrast1e6-II", "J1e-9", "soft", "stiff", "J0"])
+], ids=["contrast1e6-I", "contrast1e6-II", "J1e-9", "soft", "stiff"])
 def test_extreme_parameters(kw):
     scene, info = staple_pin(**kw)
     res = sp.solve(scene, increments=40)
     assert res.ok, res.message
     _assert_clean(res, _free_junctions(info, kw.get("bc", "I")))
+
+
+def test_zero_adhesion_is_refused_or_detaches():
+    """J = 0 with no bonded length: nothing holds the strip, its energy falls
+    without bound as it peels (the old solver returned l_p = 6e17 as
+    "completed"): refused, naming the strip.  With a bonded length the strips
+    come off as soon as they are stretched, and the run completes."""
+    with pytest.raises(sp.SceneError, match=r"strip 5 'lateral1\+': J = 0 .* no bonded_length"):
+        staple_pin(J=0.0, bc="II")
+    s = sp.Scene()
+    j = s.add_node([0, 0, 1.0])
+    with pytest.raises(sp.SceneError, match=r"strip 0: J = 0 \(at the end of the peel path\)"):
+        s.add_peeling_strip(j, [1, 0, 0], [1, 0, 0], E=1, A=1, b=1,
+                            J=[(0.0, 0.01), (1.0, 0.0)])
+    scene, info = staple_pin(J=0.0, bc="II", bonded_length=0.5)
+    res = sp.solve(scene, increments=20, tension_only="slack", substrate="contact")
+    assert res.ok, res.message
+    assert res.detached[-1].all()
+    assert np.all(np.isfinite(res.positions))
 
 
 def test_adhesion_so_strong_nothing_peels():

@@ -45,6 +45,7 @@ def test_sweep_on_dask_local_cluster():
         # the work really ran on both workers' processes
         pin = sweep(staple_pin, [dict(seed=s, orientation="random", bc="II") for s in range(4)],
                     executor=client.get_executor(),
-                    solve_kwargs=dict(increments=20, tension_only="slack"))
+                    solve_kwargs=dict(increments=20, tension_only="slack",
+                                      substrate="contact"))
     assert all(r["status"] == "completed" for r in pin)
     assert len({round(r["peak_force"], 9) for r in pin}) == 4    # seeds differ

@@ -1,0 +1,356 @@
+"""The discrete problem of one solve: evaluation, energy, residual and tangent.
+
+A :class:`Problem` holds what a solve precomputes once for a compiled
+:class:`~skfem_peel.scene.Model` (axial stiffnesses, the sparsity pattern of
+the reduced tangent, the free DOFs, the scales of the convergence test) and
+evaluates a configuration: the return map at frozen junctions (eqs. 17-22),
+the fronts moved along ``n_p`` (eq. 1), the member state and the internal
+forces (eqs. 2, 9-13).  Everything the increment solvers need and nothing
+they decide.
+
+Tension only is in the law: a member whose elastic stretch is below one is
+slack and carries nothing (``N = max(0, EA ln(lambda_e) / lambda_e)``), so
+the stored energy ``1/2 EA l* psi_+(lambda_e)`` with
+``psi_+ = (ln lambda)^2`` for ``lambda >= 1`` and 0 below is a C1 function of
+the positions.  With the consistent criterion an increment minimizes the
+incremental potential (notes, "consistent form")
+
+    Pi(x, l_p) = sum_e 1/2 EA l* psi_+(lambda_e) + sum_p b int J ds,
+    l_p >= l_p_n,
+
+whose minimum over ``l_p`` at fixed junctions is the return map: the reduced
+potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
+consistent tangent (eqs. 23-26) as its Hessian.
+"""
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .assembly import Pattern, Tangent
+from .element import internal_forces, member_state, peel_tangent_correction, tangent_blocks
+from .linsolve import LinearSolver
+from .peel import criterion, return_map
+
+EPS = float(np.finfo(float).eps)
+
+
+@dataclass
+class State:
+    """A converged configuration and the history it carries: the one place
+    state lives between increments."""
+    t: float                 # load-path parameter
+    x: np.ndarray            # (3, nnodes) current positions (fronts included)
+    l_p: np.ndarray          # (npeel,) peel lengths
+    detached: np.ndarray     # (npeel,) strips that have come off completely
+    slack: np.ndarray        # (nelems,) members shorter than stress-free
+    velocity: Optional[np.ndarray] = None  # dx/dt over the last increment (predictor)
+
+    def copy(self, **kw) -> "State":
+        new = State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy(),
+                    self.slack.copy(), self.velocity)
+        for k, v in kw.items():
+            setattr(new, k, v)
+        return new
+
+
+@dataclass
+class Evaluation:
+    """Derived quantities of one configuration (forces, stretches, criterion).
+
+    ``R`` is the internal force at every node: the energy gradient, equal to
+    the force a prescribed node needs and to the residual at a free one.
+    """
+    l_p: np.ndarray          # (npeel,) peel lengths after the return map
+    active: np.ndarray       # (npeel,) trial phi > 0 in this step
+    moving: np.ndarray       # (npeel,) active and not pinned: eq. 26 applies
+    ms: dict                 # member_state of every element (+ "slack" mask)
+    R: np.ndarray            # (3, nnodes) internal forces
+    problem: "Problem"
+    detached: np.ndarray     # (npeel,) strips off the substrate
+    contact_nodes: np.ndarray = None   # free nodes resting on the substrate (contact)
+
+    @property
+    def slack(self) -> np.ndarray:
+        """Members shorter than stress-free (they carry nothing)."""
+        return self.ms["slack"]
+
+    @property
+    def phi(self) -> np.ndarray:
+        """phi at the returned ``l_p`` (eq. 15; 0 for detached and slack
+        strips), computed on first use: Newton never needs it."""
+        if getattr(self, "_phi", None) is None:
+            pb, m = self.problem, self.problem.model
+            pe = m.peel_elem
+            frozen = self.detached | self.ms["slack"][pe]
+            c = np.einsum('ij,ij->j', m.n_p, self.ms["n"][:, pe])
+            Jb, _ = m.adhesion.Jb(pb.all_p, self.l_p)
+            with np.errstate(all="ignore"):
+                phi = pb.phi_fn(self.ms["lam_e"][pe], c, pb.EA_p, Jb)[0]
+            self._phi = np.where(frozen, 0.0, phi)
+        return self._phi
+
+
+class Problem:
+    """Precomputed data for solving one model (pattern, EA, adhesion, scales).
+
+    ``formulation`` names the peel criterion ("paper", eq. 15, or
+    "consistent"); ``regularization`` floors the tangent's stiffness terms at
+    that fraction of ``min(EA) / l`` (unloaded members at a flat start), which
+    changes no residual and so no converged state.
+    """
+
+    def __init__(self, model, formulation: str = "paper", tension_only: str = "stop",
+                 regularization: float = 1e-8, linear_solver: str = "auto",
+                 phi_fn=None, substrate: str = "stop"):
+        if tension_only not in ("stop", "slack"):
+            raise ValueError("tension_only must be 'stop' or 'slack'")
+        if substrate not in ("stop", "contact"):
+            raise ValueError("substrate must be 'stop' or 'contact'")
+        self.model = m = model
+        self.formulation = formulation
+        self.phi_fn = criterion(formulation) if phi_fn is None else phi_fn
+        self.slack = tension_only == "slack"
+        self.EA = m.E * m.A
+        self.EA_p = self.EA[m.peel_elem]
+        self.l0_p = m.l0[m.peel_elem]
+        self.start_p = m.t[0, m.peel_elem]
+        self.all_p = np.arange(m.npeel)
+        self.regularization = regularization
+        # a force far below any physical one, the same for every member
+        self.N_floor = regularization * float(np.min(self.EA))
+        self.free = m.free_dofs
+        self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
+        self.free_nodes = np.unique(self.free_node)
+        self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
+        self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
+        self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
+        self.linear = LinearSolver(linear_solver)
+        # axial stiffness sum_e EA/l0 at each free DOF (scale of shifts)
+        k_ax = self.EA / m.l0
+        d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)
+                  + np.bincount(m.t[1], k_ax, minlength=m.nnodes))
+        self.D = d_node[self.free_node]
+        self._k_ax = k_ax
+        # "below the substrate" beyond the scene's geometric tolerance
+        size = max(1.0, float(np.max(np.abs(m.X - m.substrate_point[:, None]))))
+        self.geom_tol = getattr(m.scene, "tol", 1e-9) * size
+        self.contact = substrate == "contact"
+        self._setup_contact()
+
+    def _setup_contact(self):
+        """Free nodes that can meet the substrate: those free to move along
+        its normal (a node with a prescribed component along it is held)."""
+        m = self.model
+        nrm = m.substrate_normal
+        rd = np.full(m.dof.shape, -1, dtype=np.int64)        # reduced DOF of (comp, node)
+        rd[self.free_comp, self.free_node] = np.arange(self.free.size)
+        nodes = self.free_nodes
+        fixed_part = np.abs(nrm[:, None] * (rd[:, nodes] < 0)).sum(axis=0)
+        self.c_nodes = nodes[fixed_part < 1e-12]
+        self.c_dofs = rd[:, self.c_nodes]                     # (3, nc), -1: prescribed
+        self.c_kappa = 1e6 * np.bincount(np.concatenate((m.t[0], m.t[1])),
+                                         np.tile(self._k_ax, 2),
+                                         minlength=m.nnodes)[self.c_nodes]
+
+    def with_criterion(self, phi_fn, formulation: str) -> "Problem":
+        """The same problem (shared pattern and linear solver) with another
+        peel criterion (continuation between the formulations)."""
+        new = object.__new__(Problem)
+        new.__dict__.update(self.__dict__)
+        new.phi_fn, new.formulation = phi_fn, formulation
+        return new
+
+    # -- one configuration --------------------------------------------------
+    def evaluate(self, x: np.ndarray, l_p_n: np.ndarray, detached: np.ndarray,
+                 l_p0: Optional[np.ndarray] = None) -> Evaluation:
+        """Return map at fixed junctions, then forces; moves the fronts in ``x``.
+
+        ``l_p_n`` are the converged peel lengths of the last increment (the
+        bound ``l_p >= l_p_n``, eq. 16), ``detached`` the strips that are off.
+        ``l_p0`` (optional) starts the return map's local Newton iterations
+        (the peel lengths of a nearby iterate).  A member whose stretch is
+        below one is slack (the tension-only law: it carries nothing) and a
+        slack strip does not peel.
+        """
+        m = self.model
+        npeel = m.npeel
+        l_p = l_p_n.copy()
+        active = np.zeros(npeel, bool)
+        moving = np.zeros(npeel, bool)
+        att = self.all_p if not detached.any() else np.nonzero(~detached)[0]
+        if att.size:
+            full = att.size == npeel
+            sel = (lambda a: a) if full else (lambda a: a[..., att])
+            lp_a, act_a, mov_a, _ = return_map(
+                np.take(x, sel(self.start_p), axis=1), sel(m.X_e), sel(m.n_p),
+                sel(self.l0_p), sel(l_p_n), sel(self.EA_p), m.adhesion, att, self.phi_fn,
+                tension_only=True, l_p0=None if l_p0 is None else sel(l_p0))
+            l_p[att], active[att], moving[att] = lp_a, act_a, mov_a
+        x[:, m.front_node] = m.X_e + l_p * m.n_p           # eq. 1
+        lp_elem = np.zeros(m.nelems)
+        lp_elem[m.peel_elem] = l_p
+        off = None
+        if detached.any():
+            off = np.zeros(m.nelems, bool)
+            off[m.peel_elem[detached]] = True
+        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, off)
+        slack = ms["lam_e"] < 1.0                         # tension only, in the law
+        if off is not None:
+            slack &= ~off
+        ms["N"][slack] = 0.0
+        ms["dN_dl"][slack] = 0.0
+        if off is not None:
+            ms["lam_e"][off] = 1.0                        # unstressed, hanging free
+        ms["slack"] = slack
+        R = internal_forces(ms, m.t, m.nnodes)
+        return Evaluation(l_p, active, moving, ms, R, self, detached)
+
+    def energy(self, ev: Evaluation):
+        """Stored energy ``1/2 EA l* (ln lambda_e)^2`` of every member (0 when
+        slack or detached) and adhesion energy ``b int_0^l_p J ds`` of every
+        peeling strip: the incremental potential is their sum (up to a
+        constant).  Detached members have ``lambda_e = 1``: no energy."""
+        ms = ev.ms
+        with np.errstate(divide="ignore", invalid="ignore"):
+            W = 0.5 * self.EA * ms["l_star"] * np.log(ms["lam_e"]) ** 2
+        W[ms["slack"]] = 0.0
+        return W, self.model.adhesion.energy(ev.l_p)
+
+    def residual(self, ev: Evaluation) -> np.ndarray:
+        """Out-of-balance force at the free DOFs (eq. 3)."""
+        return ev.R[self.free_comp, self.free_node]
+
+    # -- unilateral contact with the substrate (substrate="contact") ----------
+    def project(self, x: np.ndarray) -> None:
+        """Move the nodes below the substrate onto it, along its normal (in place)."""
+        if not self.contact or self.c_nodes.size == 0:
+            return
+        m = self.model
+        h = (x[:, self.c_nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
+        low = h < 0
+        if low.any():
+            x[:, self.c_nodes[low]] -= h[low] * m.substrate_normal[:, None]
+
+    def contact_set(self, x: np.ndarray, r: np.ndarray):
+        """Nodes resting on the substrate and pushed into it: indices into
+        ``c_nodes`` and their contact forces ``R . n > 0``."""
+        if not self.contact or self.c_nodes.size == 0:
+            return np.zeros(0, np.int64), np.zeros(0)
+        m = self.model
+        h = (x[:, self.c_nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
+        g = np.where(self.c_dofs >= 0, r[np.maximum(self.c_dofs, 0)], 0.0)
+        gn = m.substrate_normal @ g
+        on = np.nonzero((h <= self.geom_tol) & (gn > 0))[0]
+        return on, gn[on]
+
+    def remove_contact_forces(self, r: np.ndarray, on, gn) -> np.ndarray:
+        """The residual without the substrate's reactions at the nodes ``on``
+        (their normal components): what equilibrium leaves to be balanced."""
+        if len(on) == 0:
+            return r
+        r = r.copy()
+        dofs = self.c_dofs[:, on]
+        ok = dofs >= 0
+        r[dofs[ok]] -= (self.model.substrate_normal[:, None] * gn[None, :])[ok]
+        return r
+
+    def hold_on_substrate(self, K: Tangent, on) -> Tangent:
+        """``K`` with a stiff spring ``kappa n n^T`` at each node of ``on``:
+        the Newton correction keeps those nodes on the substrate."""
+        if len(on) == 0:
+            return K
+        nrm = self.model.substrate_normal
+        blocks = self.c_kappa[on][None, None, :] * (nrm[:, None] * nrm[None, :])[:, :, None]
+        return K.with_node_blocks(self.c_nodes[on], blocks)
+
+    def tangent(self, x: np.ndarray, ev: Evaluation) -> Tangent:
+        """Reduced tangent ``K_ff`` (eqs. 23-26; symmetric but for moving
+        fronts under the paper's criterion)."""
+        m = self.model
+        k = tangent_blocks(ev.ms, self.N_floor)
+        corr, nodes = None, None
+        idx = np.nonzero(ev.moving)[0]
+        if idx.size:
+            Jb, dJb = m.adhesion.Jb(idx, ev.l_p[idx])
+            sel = (slice(None), idx)
+            nodes = self.start_p[idx]
+            corr = peel_tangent_correction(np.take(x, nodes, axis=1), m.X_e[sel], m.n_p[sel],
+                                           self.l0_p[idx], ev.l_p[idx], self.EA_p[idx], Jb,
+                                           dJb, self.phi_fn, np.arange(idx.size))
+        symmetric = corr is None or self.formulation == "consistent"
+        return self.pattern.assemble(k, corr, nodes, symmetric)
+
+    def place_prescribed(self, x: np.ndarray, tau: float) -> None:
+        """Move the prescribed DOFs to their values at path parameter ``tau``."""
+        m = self.model
+        x[self.presc_comp, self.presc_node] = (m.X[self.presc_comp, self.presc_node]
+                                               + m.prescribed_values(tau))
+
+    def add_free(self, x: np.ndarray, du: np.ndarray) -> np.ndarray:
+        """``x`` with the free-DOF correction ``du`` added (a new array)."""
+        xt = x.copy()
+        xt[self.free_comp, self.free_node] += du
+        return xt
+
+    # -- scales of the convergence test ---------------------------------------
+    def force_scale(self, ev: Evaluation) -> float:
+        """The largest member force: the scale of a relative tolerance."""
+        return float(np.max(np.abs(ev.ms["N"]), initial=0.0))
+
+    def roundoff(self, x: np.ndarray, ev: Evaluation) -> float:
+        """Round-off level of ``||R_free||``.
+
+        A member's force is known to ``eps (|N| + EA |x| / l*)`` (its length
+        is a difference of coordinates of size ``|x|``); a DOF's residual sums
+        the members that meet there, and the errors of different members are
+        independent: ``eps sqrt(sum_e 2 (|N_e| + EA_e |x_e| / l*_e)^2)``."""
+        m = self.model
+        xa = np.max(np.abs(x), axis=0)
+        xs = np.maximum(xa[m.t[0]], xa[m.t[1]])
+        f = np.abs(ev.ms["N"]) + self.EA / ev.ms["l_star"] * xs
+        return EPS * float(np.sqrt(2.0 * np.dot(f, f)))
+
+    # -- checks of a converged state ------------------------------------------
+    def overshoot(self, l_p: np.ndarray, detached: np.ndarray) -> np.ndarray:
+        """How far past its bonded length each attached strip has peeled (< 0: not)."""
+        return np.where(detached, -np.inf, l_p - self.model.bonded)
+
+    def mechanism_nodes(self, ev: Evaluation) -> np.ndarray:
+        """Free nodes that no loaded member holds (only slack/detached/unloaded)."""
+        m = self.model
+        taut = (ev.ms["N"] > self.N_floor).astype(float)
+        held = (np.bincount(m.t[0], taut, minlength=m.nnodes)
+                + np.bincount(m.t[1], taut, minlength=m.nnodes))
+        return self.free_nodes[held[self.free_nodes] == 0]
+
+    def below_substrate(self, x: np.ndarray) -> np.ndarray:
+        """Free nodes below the substrate plane (beyond the scene's tolerance)."""
+        m = self.model
+        h = (x[:, self.free_nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
+        return self.free_nodes[h < -self.geom_tol], h[h < -self.geom_tol]
+
+    def compressed(self, ev: Evaluation, tol: float):
+        """The slack member that would carry the largest compression, or None.
+
+        Slack members carry nothing; this is the force the full law would
+        give them, ``EA ln(lambda_e) / lambda_e``.  A would-be compression
+        below ``1e-3`` of the largest member force (or below the equilibrium
+        tolerance) is an unloaded member at its rest length, not compression
+        (a node held by nothing else in that direction sits anywhere in a
+        band of that width)."""
+        lam = ev.ms["lam_e"]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            N = np.where(ev.ms["slack"], self.EA * np.log(lam) / lam, 0.0)
+        el = int(np.argmin(N)) if N.size else 0
+        if N.size and N[el] < -max(tol, 1e-3 * self.force_scale(ev)):
+            return el
+        return None
+
+
+def _dof_comp_node(dof, dofs):
+    """Component and node of each DOF in ``dofs`` (inverse of ``dof``)."""
+    lookup = np.empty((dof.size, 2), dtype=np.int64)
+    cc, nn = np.indices(dof.shape)
+    lookup[dof.ravel()] = np.column_stack((cc.ravel(), nn.ravel()))
+    return lookup[dofs, 0], lookup[dofs, 1]
