@@ -131,9 +131,11 @@ def _frame(a):
 
 def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
               cone=40.0, jitter=0.2, seed=0, E_root=30.0, E=3.0, E_leaf=3.0,
-              A=1.0, b=1.0, J=0.01, delta=None, pull=(0.0, 0.0, 1.0)):
+              A=1.0, b=1.0, J=0.01, delta=None, pull=(0.0, 0.0, 1.0), leaves="peeling"):
     """A branched anchorage: a loaded root strip, ``levels`` of branching
     junctions, and peeling leaves (gecko-like hierarchies, spider anchorages).
+    With ``leaves="fixed"`` the leaves end at fixed points on the substrate
+    instead (a tension-only elastic tree).
 
     The root node sits at ``height`` and its strip drops ``root_length`` to the
     first junction.  Every junction fans ``branching`` children (an int, or
@@ -150,8 +152,14 @@ def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
 
     Members: ``1 + B_1 + B_1 B_2 + ...`` ordinary strips plus the leaves;
     ``branching=4`` gives about 87 000 members for ``levels=7``, 350 000 for
-    8 and 1.4 million for 9.
+    8 and 1.4 million for 9; ``branching=3`` 9 841 for 7 and 29 524 for 8.
+
+    Every junction's children fan out around its parent's direction, so the
+    parent's pull lies strictly inside the cone they span: the tree has no
+    first-order mechanism (it carries any small pull with every member taut).
     """
+    if leaves not in ("peeling", "fixed"):
+        raise ValueError(f"leaves must be 'peeling' or 'fixed', got {leaves!r}")
     rng = np.random.default_rng(seed)
     br = [branching] * (levels + 1) if np.ndim(branching) == 0 else list(branching)
     if len(br) != levels + 1:
@@ -192,9 +200,15 @@ def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
     d, par = fan(br[levels], levels)
     fronts = pos[:, par] + d * (pos[2, par] / -d[2])
     fronts[2] = 0.0
-    out = d * np.array([[1.0], [1.0], [0.0]])
-    out /= np.linalg.norm(out, axis=0)
-    leaves = scene.add_peeling_strips(parents[par], fronts, out, E=E_leaf, A=A, b=b, J=J)
+    if leaves == "fixed":
+        ends = scene.add_nodes(fronts)
+        ids = scene.add_strips(parents[par], ends, E=E_leaf, A=A)
+        for node in ends:
+            scene.fix(int(node))
+    else:
+        out = d * np.array([[1.0], [1.0], [0.0]])
+        out /= np.linalg.norm(out, axis=0)
+        ids = scene.add_peeling_strips(parents[par], fronts, out, E=E_leaf, A=A, b=b, J=J)
     pull = np.asarray(pull, float) / np.linalg.norm(pull)
     scene.prescribe(root, (height if delta is None else delta) * pull)
-    return scene, dict(loaded=root, leaves=leaves, n_members=scene.n_strips)
+    return scene, dict(loaded=root, leaves=ids, n_members=scene.n_strips)

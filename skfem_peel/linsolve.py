@@ -47,6 +47,7 @@ class LinearSolver:
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
         self.factorizations = 0     # numeric factorizations (QDLDL and SuperLU)
+        self._last = None           # solve with the last factorization (chord steps)
 
     def solve(self, K, rhs, symmetric=None, rtol=1e-13):
         """Solve ``K du = rhs``; a singular ``K`` raises :class:`SolveError`.
@@ -59,13 +60,16 @@ class LinearSolver:
         """
         self.calls += 1
         T = K if isinstance(K, Tangent) else _Matrix(K, bool(symmetric))
+        self._last = None
         if self.backend == "qdldl":
             du = self._qdldl(T, rhs, rtol)
             if du is not None:
                 return du
             self.fallbacks += 1
         self.factorizations += 1
-        return _superlu(T.full, rhs)
+        du, lu = _superlu(T.full, rhs)
+        self._last = lu.solve
+        return du
 
     def solve_spd(self, K, rhs):
         """Solve ``K du = rhs`` for a symmetric ``K`` that should be positive
@@ -80,11 +84,24 @@ class LinearSolver:
         self.calls += 1
         self.factorizations += 1
         T = K if isinstance(K, Tangent) else _Matrix(K, True)
+        self._last = None
         if self.backend == "qdldl":
             if self._factor(T):
+                self._last = self._qd.solve
                 return self._qd.solve(rhs), True
             return None, False
-        return _superlu(T.full, rhs), None
+        du, lu = _superlu(T.full, rhs)
+        self._last = lu.solve
+        return du, None
+
+    def resolve(self, rhs):
+        """Solve with the factorization of the last :meth:`solve_spd` or
+        :meth:`solve` again (a chord step: no new factorization); None when
+        there is none."""
+        if self._last is None:
+            return None
+        du = self._last(rhs)
+        return du if np.all(np.isfinite(du)) else None
 
     def _factor(self, T):
         """QDLDL factorization of the upper triangle of ``T``; True when every
@@ -114,6 +131,7 @@ class LinearSolver:
             return None                 # not positive definite: no LDL^T without pivoting
         if T.symmetric:
             du = self._qd.solve(rhs)
+            self._last = self._qd.solve
         else:
             from scipy.sparse.linalg import LinearOperator, gmres
 
@@ -154,4 +172,4 @@ def _superlu(K, rhs):
     du = lu.solve(rhs)
     if not np.all(np.isfinite(du)):
         raise SolveError("singular tangent (non-finite correction)", status="singular")
-    return du
+    return du, lu

@@ -1,37 +1,46 @@
 """One increment's nonlinear solve (Table 1), globalized.
 
-Both formulations iterate the same way as the paper's Table 1: the junctions
-are frozen while the return map (eqs. 17-22) finds the peel lengths from the
-last converged ``l_p_n``, then the fronts are frozen while the consistent
-tangent (eqs. 23-26) gives the Newton correction.  What decides whether a
-correction is taken, and how much of it, is the *globalization*:
+Both formulations iterate as the paper's Table 1 does: the junctions are
+frozen while the return map (eqs. 17-22) finds the peel lengths from the last
+converged ``l_p_n``, then the fronts are frozen while the consistent tangent
+(eqs. 23-26) gives the Newton correction.  What decides whether a correction
+is taken, and how much of it, is the *globalization*, built on a merit
+function:
 
 * ``formulation="consistent"``: the increment minimizes the incremental
-  potential (see :mod:`skfem_peel.problem`); the return map is its exact
+  potential (:mod:`skfem_peel.problem`); the return map is its exact
   minimization over ``l_p``, so the iteration is Newton's method on the
   reduced potential ``Phi(x)``, a C1 function (tension only) that is convex
-  while every ``lambda_e < e``.  The energy is the merit function: a Newton
-  direction of a positive definite tangent is a descent direction, a
-  backtracking (Armijo) search on ``Phi`` takes a step that lowers it, and a
-  tangent that is not positive definite (beyond ``lambda_e = e`` or at a
-  limit point) is shifted until it is.  This converges from any start to an
-  equilibrium, quadratically near it (:func:`minimize`).
+  while every ``lambda_e < e``.  The merit is the energy (:class:`Energy`): a
+  Newton direction of a positive definite tangent lowers it, and a tangent that
+  is not positive definite (beyond ``lambda_e = e``) is shifted until it is.
+  This converges from any start to an equilibrium, quadratically near it.
 * ``formulation="paper"``: eq. 15 with the force ``A tau / lambda_e`` has no
-  potential, so the merit is the residual norm (:func:`newton_residual`).  When
-  that iteration does not make progress from the predictor, it is started again
-  from the consistent solution of the same increment (the two criteria agree to
-  first order in strain) and, if that fails too, the criterion is blended from
-  the consistent to the paper's one in continuation steps
-  (:func:`solve_paper`).
+  potential, so the merit is the residual norm (:class:`Residual`).  When that
+  iteration makes no progress from the predictor, it starts again from the
+  consistent solution of the same increment (the two criteria agree to first
+  order in strain) and, if that fails too, the criterion is blended from the
+  consistent to the paper's in continuation steps (:func:`solve_paper`).
+
+One search serves both (:func:`line_search`): the full step, then two
+remedies for the two ways the quadratic model of a tension-only network fails
+before the step is cut —
+
+* slack members that the step makes taut again (the model had them carrying
+  nothing; the energy meets their stiffness): the step is recomputed with
+  them modelled as taut springs that first close their gap;
+* a stiff member turned by the step is lengthened at second order and the
+  merit rises although the step is right (the Maratos effect of constrained
+  optimization): the step is given one Newton step of grace (the watchdog
+  technique) and kept if the two together lower the merit.
 
 Convergence: ``||R_free||_2 <= max(min(tol, force_rtol F), floor)`` with ``F``
 the largest member force and ``floor`` the round-off level of the residual
 (:meth:`Problem.roundoff`): the paper's absolute ``1e-8`` where forces are of
 order one, relative to the forces on soft scenes, never below what floating
-point can resolve on stiff ones.
+point resolves on stiff ones.
 
-Every decision (a shifted tangent, a cut step, a restart) is logged on the
-``skfem_peel.newton`` logger at DEBUG level.
+Every decision is logged on the ``skfem_peel.newton`` logger (DEBUG).
 """
 import logging
 from dataclasses import dataclass, field
@@ -45,7 +54,13 @@ from .problem import EPS, Evaluation, Problem, State
 logger = logging.getLogger(__name__)
 
 SIGMA = 1e-4          # Armijo constant
-ALPHA_MIN = 1e-12     # smallest line-search step before the iteration has stalled
+ALPHA_MIN = 1e-12     # smallest step before the iteration has stalled
+#: Times a rejected full step is recomputed for members it makes taut again.
+MAX_CORRECTIONS = 2
+#: Iterations without the residual halving after which the paper's Newton
+#: iteration from the predictor gives up and restarts from the consistent
+#: solution of the increment.
+PATIENCE = 8
 
 
 @dataclass
@@ -64,18 +79,20 @@ class Stats:
     factorizations: int = 0      # numeric factorizations (shifted ones included)
     evaluations: int = 0         # return map + forces
     cuts: int = 0                # line-search step reductions
-    shifts: int = 0              # tangent shifted (not positive definite)
+    shifts: int = 0              # tangent shifted (not positive definite / singular)
+    corrections: int = 0         # full steps recomputed with members taut again
+    watchdog: int = 0            # rejected full steps given a Newton step of grace
     restarts: int = 0            # paper: restarted from the consistent solution
+    cutbacks: int = 0            # increment halvings
     residuals: list = field(default_factory=list)
     events: list = field(default_factory=list)
-    cutbacks: int = 0
+
+    _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
+               "corrections", "watchdog", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
-        out = Stats()
-        for k in ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-                  "restarts", "cutbacks"):
-            setattr(out, k, getattr(self, k) + getattr(other, k))
+        out = Stats(**{k: getattr(self, k) + getattr(other, k) for k in self._COUNTS})
         out.residuals = self.residuals + other.residuals
         out.events = self.events + other.events
         return out
@@ -109,6 +126,10 @@ class Iterate:
         """Round-off level of an energy difference."""
         return 64 * EPS * float(np.sum(np.abs(self.W)) + np.sum(np.abs(self.A)))
 
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.norm) and np.all(np.isfinite(self.W))
+                    and np.all(np.isfinite(self.ev.l_p)))
+
 
 def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
             l_p0=None) -> Iterate:
@@ -121,13 +142,7 @@ def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
     on, gn = problem.contact_set(x, g)
     r = problem.remove_contact_forces(g, on, gn)
     W, A = problem.energy(ev)
-    norm = float(np.linalg.norm(r))
-    return Iterate(x, ev, g, r, norm, W, A, on)
-
-
-def _finite(it: Iterate) -> bool:
-    return bool(np.isfinite(it.norm) and np.all(np.isfinite(it.W))
-                and np.all(np.isfinite(it.ev.l_p)))
+    return Iterate(x, ev, g, r, float(np.linalg.norm(r)), W, A, on)
 
 
 def tolerance(problem: Problem, it: Iterate, cfg: Settings) -> float:
@@ -136,7 +151,210 @@ def tolerance(problem: Problem, it: Iterate, cfg: Settings) -> float:
     return max(target, problem.roundoff(it.x, it.ev))
 
 
-def _start(problem, state, tau, stats, x0=None, merit="energy"):
+# -- merit functions ---------------------------------------------------------------
+
+class Energy:
+    """The reduced potential as merit: descent directions from a positive
+    definite (shifted if need be) tangent, Armijo decrease of ``Phi``."""
+    name = "energy"
+
+    def better(self, it: Iterate, other: Iterate) -> bool:
+        return it.energy_change(other) < 0
+
+    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
+        """``K du = -r`` (``taut``: slack members modelled as taut springs with
+        a gap), ``K`` shifted by ``mu D`` (``D`` the axial stiffness at each
+        DOF) until positive definite, so ``du`` lowers the energy."""
+        K, rhs = _model(problem, it, taut)
+        mu = 0.0
+        while True:
+            T = K if mu == 0.0 else K.shifted(mu * problem.D)
+            try:
+                du, pd = problem.linear.solve_spd(T, rhs)
+            except SolveError:
+                du, pd = None, False                 # singular (SuperLU)
+            stats.factorizations += 1
+            if du is not None and np.all(np.isfinite(du)):
+                if pd or (pd is None and rhs @ du > 0 and du @ (T @ du) > 0):
+                    return du
+            mu = _next_shift(mu, stats)
+
+    def decrease(self, it: Iterate, trial: Iterate, step: np.ndarray) -> float:
+        """First-order change of the merit along the actual step (< 0: descent)."""
+        return float(it.g @ step)
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        if dec >= 0:
+            return False
+        if it.energy_change(trial) <= SIGMA * dec:
+            return True
+        # below its round-off the energy change says nothing: the gradients do
+        # (trapezoidal estimate of the change)
+        return abs(dec) < 1e3 * it.noise() and 0.5 * (dec + float(trial.g @ step)) <= SIGMA * dec
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        """Minimizer of the quadratic through Phi(0), Phi'(0), Phi(alpha)."""
+        slope = dec / alpha
+        q = -slope * alpha ** 2 / (2.0 * (it.energy_change(trial) - slope * alpha))
+        return q
+
+    def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
+        return it.energy_change(look) <= SIGMA * dec
+
+
+class Residual:
+    """``1/2 ||R||^2`` as merit: Newton directions of the (possibly
+    non-symmetric) tangent, whose slope along them is ``-||R||^2``."""
+    name = "residual"
+
+    def __init__(self, r0: float = 1.0):
+        self.r0 = r0
+
+    def better(self, it: Iterate, other: Iterate) -> bool:
+        return other.norm < it.norm
+
+    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
+        """``K du = -r``; a singular tangent is shifted by ``mu D``.  An
+        iterative solve (GMRES) is asked for a relative accuracy of the order
+        of the residual reduction so far (inexact Newton: the quadratic rate
+        is kept)."""
+        eta = min(1e-4, max(1e-13, 1e-2 * it.norm / self.r0))
+        K, rhs = _model(problem, it, taut)
+        mu = 0.0
+        while True:
+            T = K if mu == 0.0 else K.shifted(mu * problem.D)
+            f0 = problem.linear.factorizations
+            try:
+                du = problem.linear.solve(T, rhs, rtol=eta)
+            except SolveError:
+                du = None
+            stats.factorizations += max(1, problem.linear.factorizations - f0)
+            if du is not None and np.all(np.isfinite(du)):
+                return du
+            mu = _next_shift(mu, stats)
+
+    def decrease(self, it, trial, step) -> float:
+        return -it.norm ** 2                      # along the Newton direction
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        return trial.norm <= (1.0 - SIGMA * alpha) * it.norm
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        f0, f = 0.5 * it.norm ** 2, 0.5 * trial.norm ** 2
+        return f0 * alpha ** 2 / (f - f0 + 2.0 * f0 * alpha)
+
+    def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
+        return look.norm <= (1.0 - SIGMA) * it.norm
+
+
+def _model(problem: Problem, it: Iterate, taut):
+    """Tangent and right-hand side of the Newton system at ``it``: nodes on
+    the substrate held there; ``taut`` slack members modelled as taut springs
+    with their gap, ``1/2 k (t + a.du)^2`` with ``t = l - l* < 0``."""
+    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut), it.on)
+    rhs = -it.r
+    if taut is not None and len(taut):
+        rhs = rhs - problem.gap_forces(it.ev, taut)
+    return K, rhs
+
+
+def _next_shift(mu: float, stats: Stats) -> float:
+    mu = 1e-8 if mu == 0.0 else 10.0 * mu
+    stats.shifts += 1
+    logger.debug("tangent shifted by %.1e D (not positive definite or singular)", mu)
+    if mu > 1e8:
+        raise SolveError(f"no usable Newton direction (tangent shifted by {mu:.0e} D)",
+                         status="singular")
+    return mu
+
+
+# -- the search --------------------------------------------------------------------
+
+class _Stalled(Exception):
+    """The line search found no step that lowers the merit function."""
+
+
+def _capped(du: np.ndarray, cfg: Settings) -> np.ndarray:
+    big = float(np.max(np.abs(du)))
+    return du * (cfg.max_step / big) if big > cfg.max_step else du
+
+
+def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
+                merit, cfg: Settings, stats: Stats, watchdog: bool = True) -> Iterate:
+    """The next iterate along the Newton direction ``du`` (see the module
+    docstring): the full step, recomputed up to :data:`MAX_CORRECTIONS` times
+    for slack members it makes taut again, given one Newton step of grace
+    (``watchdog``), then cut back (step lengths from a quadratic model of the
+    merit, kept in ``[alpha / 10, alpha / 2]``) until the merit decreases
+    sufficiently (Armijo)."""
+    du = _capped(du, cfg)
+    free = (problem.free_comp, problem.free_node)
+    alpha = 1.0
+    taut = np.zeros(0, np.int64)
+    corrections = MAX_CORRECTIONS
+    while True:
+        trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
+                        l_p0=it.ev.l_p)
+        if trial.finite():
+            step = trial.x[free] - it.x[free]          # alpha du, unless projected
+            dec = merit.decrease(it, trial, step)
+            if merit.accepts(it, trial, step, dec, alpha):
+                return trial
+            if alpha == 1.0:
+                new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
+                if new_taut.size and corrections > 0:
+                    corrections -= 1
+                    taut = np.union1d(taut, new_taut)
+                    du1 = _capped(merit.direction(problem, it, stats, taut), cfg)
+                    if merit.name == "residual" or float(it.g @ du1) < 0:
+                        stats.corrections += 1
+                        logger.debug("full step rejected: %d slack members become "
+                                     "taut; recomputed with them taut", new_taut.size)
+                        du = du1
+                        continue
+                if watchdog and dec < 0:
+                    look = _watchdog(problem, state, it, trial, dec, merit, cfg, stats)
+                    if look is not None:
+                        return look
+            new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha),
+                       0.5 * alpha) if dec < 0 else 0.5 * alpha)
+        else:
+            new = 0.1 * alpha
+        stats.cuts += 1
+        logger.debug("%s search: step %.3g rejected (next %.3g)", merit.name, alpha, new)
+        alpha = new
+        if alpha < ALPHA_MIN:
+            raise _Stalled()
+
+
+def _watchdog(problem, state, it, trial, dec, merit, cfg, stats):
+    """One Newton step of grace from a rejected full step.
+
+    A full Newton step can raise the merit although it is the right step: a
+    stiff member turned by it is lengthened at second order, and the next
+    Newton step, with the tangent of the turned member, removes that.  The
+    rejected ``trial`` is kept if one line-searched Newton step from it ends
+    with a sufficient decrease relative to ``it`` (a nonmonotone acceptance
+    over two steps; Chamberlain, Powell, Lemarechal and Pedersen 1982).
+    Returns that iterate or None (the caller cuts the step)."""
+    stats.watchdog += 1
+    try:
+        du2 = merit.direction(problem, trial, stats)
+        look = line_search(problem, state, trial, du2, merit, cfg, stats, watchdog=False)
+    except (SolveError, _Stalled):
+        return None
+    if not merit.lower(it, look, dec):
+        return None
+    stats.iterations += 1                     # the step of grace is an iteration too
+    stats.residuals.append(trial.norm)
+    logger.debug("watchdog: the rejected full step is kept, the next step lowers the "
+                 "%s", merit.name)
+    return look
+
+
+# -- the iteration -----------------------------------------------------------------
+
+def _start(problem, state, tau, stats, merit, x0=None):
     """First iterate of an increment: the last converged positions (Table 1)
     or the secant predictor ``x_n + v (t - t_n)``, whichever is better by the
     merit function."""
@@ -147,12 +365,9 @@ def _start(problem, state, tau, stats, x0=None, merit="energy"):
         xp = state.x + state.velocity * (tau - state.t)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
-        if _finite(itp):
-            better = (it.energy_change(itp) < 0 if merit == "energy"
-                      else itp.norm < it.norm) or not _finite(it)
-            if better:
-                it = itp
-    if not _finite(it):
+        if itp.finite() and (not it.finite() or merit.better(it, itp)):
+            it = itp
+    if not it.finite():
         raise SolveError("non-finite state at the start of the increment", status="nan")
     return it
 
@@ -166,101 +381,46 @@ def _converged_state(state, tau, it):
     return state.copy(t=tau, x=it.x, l_p=it.ev.l_p, slack=it.ev.slack.copy())
 
 
-# -- the consistent formulation: minimize the reduced potential ---------------
+def newton(problem: Problem, state: State, tau: float, cfg: Settings, merit_name: str,
+           x0=None, patience: int = 0) -> tuple:
+    """Solve the increment ending at ``tau`` from ``state`` by Newton's method
+    globalized with the ``merit_name`` ("energy" or "residual") merit.
 
-def descent_direction(problem: Problem, it: Iterate, stats: Stats) -> np.ndarray:
-    """Newton direction of the reduced potential: ``K du = -r`` with the
-    consistent tangent, shifted by ``mu D`` (``D`` the axial stiffness at each
-    DOF) until it is positive definite, so ``du`` lowers the energy."""
-    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev), it.on)
-    mu = 0.0
-    while True:
-        T = K if mu == 0.0 else K.shifted(mu * problem.D)
-        try:
-            du, pd = problem.linear.solve_spd(T, -it.r)
-        except SolveError:
-            du, pd = None, False                     # singular (SuperLU)
-        stats.factorizations += 1
-        if du is not None and np.all(np.isfinite(du)):
-            if pd or (pd is None and it.r @ du < 0 and du @ (T @ du) > 0):
-                return du
-        mu = 1e-8 if mu == 0.0 else 10.0 * mu
-        stats.shifts += 1
-        logger.debug("tangent not positive definite: shifted by %.1e D", mu)
-        if mu > 1e8:
-            raise SolveError(f"no descent direction (tangent shifted by {mu:.0e} D is "
-                             "still not positive definite)", status="singular")
-
-
-def energy_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
-                  cfg: Settings, stats: Stats) -> Iterate:
-    """Backtracking (Armijo) search on the energy along ``du``.
-
-    Step lengths follow the minimizer of the quadratic through ``Phi(0)``,
-    ``Phi'(0)`` and ``Phi(alpha)``, kept in ``[alpha / 100, alpha / 2]``.  Near
-    convergence the energy change drops below its round-off; there the
-    trapezoidal estimate ``alpha (Phi'(0) + Phi'(alpha)) / 2`` (from the
-    gradients, which stay accurate) takes its place.
-    """
-    big = float(np.max(np.abs(du)))
-    if big > cfg.max_step:
-        du = du * (cfg.max_step / big)
-    noise = it.noise()
-    free = (problem.free_comp, problem.free_node)
-    alpha = 1.0
-    while True:
-        trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
-                        l_p0=it.ev.l_p)
-        if _finite(trial):
-            step = trial.x[free] - it.x[free]              # alpha du, unless projected
-            dec = float(it.g @ step)                       # first-order energy change
-            dphi = it.energy_change(trial)
-            if dec < 0:
-                if dphi <= SIGMA * dec:
-                    return trial
-                if abs(dec) < 1e3 * noise:                 # below round-off: gradients
-                    if 0.5 * (dec + float(trial.g @ step)) <= SIGMA * dec:
-                        return trial
-                slope = dec / alpha
-                q = -slope * alpha ** 2 / (2.0 * (dphi - slope * alpha))
-                new = min(max(q, 0.1 * alpha), 0.5 * alpha)
-            else:
-                new = 0.5 * alpha
-        else:
-            new = 0.1 * alpha
-        stats.cuts += 1
-        logger.debug("energy search: step %.3g rejected (next %.3g)", alpha, new)
-        alpha = new
-        if alpha < ALPHA_MIN:
-            raise _Stalled()
-
-
-class _Stalled(Exception):
-    """The line search found no step that lowers the merit function."""
-
-
-def minimize(problem: Problem, state: State, tau: float, cfg: Settings,
-             x0=None) -> tuple:
-    """Solve the increment ending at ``tau`` by minimizing the reduced
-    potential (consistent formulation).
-
-    Returns the converged state, its evaluation and the :class:`Stats`, or
-    raises :class:`SolveError` (status "diverged", "singular" or "nan").
+    ``patience`` > 0 gives up when the residual has not halved over that
+    many iterations (the caller has a more robust start to try).  Returns the
+    converged state, its evaluation and the :class:`Stats`, or raises
+    :class:`SolveError` (status "diverged", "singular" or "nan") carrying
+    what it cost in ``exc.stats``.
     """
     stats = Stats()
-    it = _start(problem, state, tau, stats, x0, merit="energy")
+    try:
+        return _newton(problem, state, tau, cfg, merit_name, x0, patience, stats)
+    except SolveError as exc:
+        exc.stats = stats
+        raise
+
+
+def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
+    merit = Energy() if merit_name == "energy" else Residual()
+    it = _start(problem, state, tau, stats, merit, x0)
     stats.residuals.append(it.norm)
     if problem.pattern is None:                       # every junction prescribed
         return _converged_state(state, tau, it), it.ev, stats
+    if merit_name == "residual":
+        merit.r0 = max(it.norm, 1e-300)
     tol = tolerance(problem, it, cfg)
     while it.norm > tol:
         if stats.iterations >= cfg.max_iter:
             raise SolveError(f"Newton did not converge in {cfg.max_iter} iterations "
                              f"(residual {it.norm:.3e} > tol {tol:.3g}; largest at "
                              f"{_worst(problem, it.r)})", status="diverged")
-        du = descent_direction(problem, it, stats)
+        if (patience and len(stats.residuals) > patience
+                and it.norm > 0.5 * stats.residuals[-1 - patience]):
+            raise SolveError(f"no progress in {patience} iterations (residual "
+                             f"{it.norm:.3e})", status="diverged")
+        du = merit.direction(problem, it, stats)
         try:
-            it = energy_search(problem, state, it, du, cfg, stats)
+            it = line_search(problem, state, it, du, merit, cfg, stats)
         except _Stalled:
             floor = problem.roundoff(it.x, it.ev)
             if it.norm <= 1e3 * floor:
@@ -268,7 +428,7 @@ def minimize(problem: Problem, state: State, tau: float, cfg: Settings,
                              it.norm, floor)
                 break
             raise SolveError(f"Newton stalled at residual {it.norm:.3e} > tol {tol:.3g} "
-                             f"(no step lowers the energy; largest at "
+                             f"(no step lowers the {merit.name}; largest at "
                              f"{_worst(problem, it.r)})", status="diverged") from None
         stats.iterations += 1
         stats.residuals.append(it.norm)
@@ -279,114 +439,10 @@ def minimize(problem: Problem, state: State, tau: float, cfg: Settings,
     return _converged_state(state, tau, it), it.ev, stats
 
 
-# -- the paper's formulation: Newton on the residual ---------------------------
-
-def residual_search(problem, state, it, du, cfg, stats) -> Iterate:
-    """Backtracking search on ``1/2 ||R||^2`` along the Newton direction
-    ``du`` (whose slope is ``-||R||^2`` for the exact Jacobian)."""
-    big = float(np.max(np.abs(du)))
-    if big > cfg.max_step:
-        du = du * (cfg.max_step / big)
-    f0 = 0.5 * it.norm ** 2
-    alpha = 1.0
-    while True:
-        trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
-                        l_p0=it.ev.l_p)
-        if _finite(trial):
-            f = 0.5 * trial.norm ** 2
-            if trial.norm <= (1.0 - SIGMA * alpha) * it.norm:
-                return trial
-            q = f0 * alpha ** 2 / (f - f0 + 2.0 * f0 * alpha)
-            new = min(max(q, 0.1 * alpha), 0.5 * alpha)
-        else:
-            new = 0.1 * alpha
-        stats.cuts += 1
-        logger.debug("residual search: step %.3g rejected (next %.3g)", alpha, new)
-        alpha = new
-        if alpha < ALPHA_MIN:
-            raise _Stalled()
-
-
-def _newton_direction(problem, it, stats, eta):
-    """``K du = -r`` with the (possibly non-symmetric) tangent; a singular
-    tangent is shifted by ``mu D`` until it is not."""
-    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev), it.on)
-    mu = 0.0
-    while True:
-        T = K if mu == 0.0 else K.shifted(mu * problem.D)
-        f0 = problem.linear.factorizations
-        try:
-            du = problem.linear.solve(T, -it.r, rtol=eta)
-        except SolveError:
-            du = None
-        stats.factorizations += max(1, problem.linear.factorizations - f0)
-        if du is not None and np.all(np.isfinite(du)):
-            return du
-        mu = 1e-8 if mu == 0.0 else 10.0 * mu
-        stats.shifts += 1
-        logger.debug("singular tangent: shifted by %.1e D", mu)
-        if mu > 1e8:
-            raise SolveError("singular tangent", status="singular")
-
-
-def newton_residual(problem: Problem, state: State, tau: float, cfg: Settings,
-                    x0=None, patience: int = 0) -> tuple:
-    """Newton's method on the residual (see :func:`_newton_residual`); a
-    failure carries what it cost in ``exc.stats``."""
-    stats = Stats()
-    try:
-        return _newton_residual(problem, state, tau, cfg, stats, x0, patience)
-    except SolveError as exc:
-        exc.stats = stats
-        raise
-
-
-def _newton_residual(problem, state, tau, cfg, stats, x0, patience):
-    """Newton's method on the residual with a backtracking search on its norm.
-
-    ``patience`` > 0 gives up (raises :class:`SolveError`) when the residual
-    has not halved over that many iterations: the caller has a more robust
-    start to try.
-    """
-    it = _start(problem, state, tau, stats, x0, merit="residual")
-    stats.residuals.append(it.norm)
-    if problem.pattern is None:
-        return _converged_state(state, tau, it), it.ev, stats
-    tol = tolerance(problem, it, cfg)
-    r0 = it.norm
-    while it.norm > tol:
-        if stats.iterations >= cfg.max_iter:
-            raise SolveError(f"Newton did not converge in {cfg.max_iter} iterations "
-                             f"(residual {it.norm:.3e} > tol {tol:.3g}; largest at "
-                             f"{_worst(problem, it.r)})", status="diverged")
-        if (patience and stats.iterations >= patience
-                and it.norm > 0.5 * stats.residuals[-1 - patience]):
-            raise SolveError(f"no progress in {patience} iterations (residual "
-                             f"{it.norm:.3e})", status="diverged")
-        # inexact Newton: an iterative solve needs a relative accuracy of the
-        # order of the residual reduction so far (keeps the quadratic rate)
-        eta = min(1e-4, max(1e-13, 1e-2 * it.norm / r0))
-        du = _newton_direction(problem, it, stats, eta)
-        try:
-            it = residual_search(problem, state, it, du, cfg, stats)
-        except _Stalled:
-            floor = problem.roundoff(it.x, it.ev)
-            if it.norm <= 1e3 * floor:
-                break
-            raise SolveError(f"Newton stalled at residual {it.norm:.3e} > tol {tol:.3g} "
-                             f"(largest at {_worst(problem, it.r)})",
-                             status="diverged") from None
-        stats.iterations += 1
-        stats.residuals.append(it.norm)
-        logger.debug("iteration %d: residual %.3e", stats.iterations, it.norm)
-        tol = tolerance(problem, it, cfg)
-    return _converged_state(state, tau, it), it.ev, stats
-
-
-#: Iterations without the residual halving after which the paper's Newton
-#: iteration from the predictor gives up and restarts from the consistent
-#: solution of the increment.
-PATIENCE = 8
+def minimize(problem: Problem, state: State, tau: float, cfg: Settings, x0=None):
+    """The consistent formulation: Newton on the reduced potential, the energy
+    as merit."""
+    return newton(problem, state, tau, cfg, "energy", x0)
 
 
 def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tuple:
@@ -395,34 +451,35 @@ def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tu
     increment; if that fails, by continuation of the criterion from the
     consistent to the paper's in blended steps."""
     try:
-        return newton_residual(problem, state, tau, cfg, patience=PATIENCE)
+        return newton(problem, state, tau, cfg, "residual", patience=PATIENCE)
     except SolveError as exc:
-        first, first_stats = exc, exc.stats
+        first, stats = exc, exc.stats
     logger.debug("paper Newton from the predictor failed (%s): restarting from the "
                  "consistent solution", first)
     consistent = problem.with_criterion(phi_consistent, "consistent")
-    s_c, _, stats = minimize(consistent, state, tau, cfg)
-    stats = first_stats.then(stats)
+    s_c, _, st = minimize(consistent, state, tau, cfg)
+    stats = stats.then(st)
     stats.restarts += 1
     try:
-        s, ev, st = newton_residual(problem, state, tau, cfg, x0=s_c.x)
+        s, ev, st = newton(problem, state, tau, cfg, "residual", x0=s_c.x)
         return s, ev, stats.then(st)
     except SolveError as exc:
+        stats = stats.add(exc.stats)
         logger.debug("paper Newton from the consistent solution failed (%s): "
                      "continuation of the criterion", exc)
     s_prev, ds, done = s_c, 0.25, 0.0
     while done < 1.0:
         s_next = min(1.0, done + ds)
-        stage = problem if s_next == 1.0 else problem.with_criterion(blend(s_next),
-                                                                     "paper")
+        stage = problem if s_next == 1.0 else problem.with_criterion(blend(s_next), "paper")
         try:
-            s_new, ev, st = newton_residual(stage, state, tau, cfg, x0=s_prev.x)
-        except SolveError:
+            s_new, ev, st = newton(stage, state, tau, cfg, "residual", x0=s_prev.x)
+        except SolveError as exc:
+            stats = stats.add(exc.stats)
             ds *= 0.5
             if ds < 1.0 / 64:
-                raise SolveError(f"{first}; from the consistent solution and by "
-                                 "continuation of the criterion neither",
-                                 status=first.status) from None
+                raise SolveError(f"{first}; neither from the consistent solution nor by "
+                                 "continuation of the criterion", status=first.status) \
+                    from None
             continue
         stats = stats.then(st)
         s_prev, done = s_new, s_next

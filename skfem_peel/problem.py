@@ -137,6 +137,8 @@ class Problem:
         self.geom_tol = getattr(m.scene, "tol", 1e-9) * size
         self.contact = substrate == "contact"
         self._setup_contact()
+        nfree = np.bincount(self.free_node, minlength=m.nnodes)
+        self._fully_free = nfree == 3
 
     def _setup_contact(self):
         """Free nodes that can meet the substrate: those free to move along
@@ -264,11 +266,19 @@ class Problem:
         blocks = self.c_kappa[on][None, None, :] * (nrm[:, None] * nrm[None, :])[:, :, None]
         return K.with_node_blocks(self.c_nodes[on], blocks)
 
-    def tangent(self, x: np.ndarray, ev: Evaluation) -> Tangent:
+    def tangent(self, x: np.ndarray, ev: Evaluation, taut=None) -> Tangent:
         """Reduced tangent ``K_ff`` (eqs. 23-26; symmetric but for moving
-        fronts under the paper's criterion)."""
+        fronts under the paper's criterion).  ``taut`` (member indices) are
+        slack members modelled as taut: their axial stiffness ``EA / l*`` and
+        the geometric stiffness of the force they are to carry
+        (:meth:`anticipated_force`)."""
         m = self.model
-        k = tangent_blocks(ev.ms, self.N_floor)
+        ms = ev.ms
+        if taut is not None and len(taut):
+            ms = dict(ms, dN_dl=ms["dN_dl"].copy(), N=ms["N"].copy())
+            ms["dN_dl"][taut] = self.EA[taut] / ms["l_star"][taut]
+            ms["N"][taut] = self.anticipated_force(ev, taut)
+        k = tangent_blocks(ms, self.N_floor)
         corr, nodes = None, None
         idx = np.nonzero(ev.moving)[0]
         if idx.size:
@@ -280,6 +290,31 @@ class Problem:
                                            dJb, self.phi_fn, np.arange(idx.size))
         symmetric = corr is None or self.formulation == "consistent"
         return self.pattern.assemble(k, corr, nodes, symmetric)
+
+    def anticipated_force(self, ev: Evaluation, members) -> np.ndarray:
+        """The tension slack ``members`` would carry once taut: what balances
+        the out-of-balance force at their free ends along them (a slack
+        member's own force is zero, so ``R`` there is the rest's)."""
+        m = self.model
+        n = ev.ms["n"][:, members]
+        full = self._fully_free
+        Ns = np.where(full[m.t[0, members]],
+                      np.einsum('ij,ij->j', ev.R[:, m.t[0, members]], n), 0.0)
+        Ne = np.where(full[m.t[1, members]],
+                      -np.einsum('ij,ij->j', ev.R[:, m.t[1, members]], n), 0.0)
+        return np.maximum(0.0, np.maximum(Ns, Ne))
+
+    def gap_forces(self, ev: Evaluation, members) -> np.ndarray:
+        """Residual at the free DOFs of the forces ``EA / l* (l - l*)`` of
+        ``members`` (slack: ``l < l*``): the offset of a slack member modelled
+        as a taut spring that must first close its gap."""
+        m = self.model
+        ms = ev.ms
+        F = np.zeros(m.nelems)
+        F[members] = self.EA[members] / ms["l_star"][members] * (
+            ms["l"][members] - ms["l_star"][members])
+        return internal_forces(dict(N=F, n=ms["n"]), m.t, m.nnodes)[self.free_comp,
+                                                                  self.free_node]
 
     def place_prescribed(self, x: np.ndarray, tau: float) -> None:
         """Move the prescribed DOFs to their values at path parameter ``tau``."""
@@ -324,11 +359,15 @@ class Problem:
                 + np.bincount(m.t[1], taut, minlength=m.nnodes))
         return self.free_nodes[held[self.free_nodes] == 0]
 
-    def below_substrate(self, x: np.ndarray) -> np.ndarray:
-        """Free nodes below the substrate plane (beyond the scene's tolerance)."""
+    def below_substrate(self, x: np.ndarray, prescribed: bool = False):
+        """Free nodes (or, with ``prescribed``, nodes with a prescribed
+        component) below the substrate plane beyond the scene's tolerance,
+        and their heights."""
         m = self.model
-        h = (x[:, self.free_nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
-        return self.free_nodes[h < -self.geom_tol], h[h < -self.geom_tol]
+        nodes = np.unique(self.presc_node) if prescribed else self.free_nodes
+        h = (x[:, nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
+        low = h < -self.geom_tol
+        return nodes[low], h[low]
 
     def compressed(self, ev: Evaluation, tol: float):
         """The slack member that would carry the largest compression, or None.

@@ -114,12 +114,17 @@ def inadmissible(problem, state, ev, cfg):
         node = int(np.nonzero(np.any(bad, axis=0))[0][0]) if bad.any() else None
         where = m.describe_node(node) if node is not None else "a force or peel length"
         return "nan", f"non-finite result at {where}"
+    nodes, h = problem.below_substrate(state.x, prescribed=True)
+    if nodes.size:
+        k = int(np.argmin(h))
+        return "substrate", (f"{m.describe_node(nodes[k])} is prescribed below the rigid "
+                             f"substrate (height {h[k]:.4g})")
     nodes, h = problem.below_substrate(state.x)
     if nodes.size:
         k = int(np.argmin(h))
         return "substrate", (f"{m.describe_node(nodes[k])} went below the rigid substrate "
-                             f"(height {h[k]:.4g}; {nodes.size} node(s) below): nothing "
-                             "in the model holds it up (contact is not modelled)")
+                             f"(height {h[k]:.4g}; {nodes.size} node(s) below; use "
+                             "substrate='contact' to keep nodes on or above it)")
     if not problem.slack:
         el = problem.compressed(ev, cfg.tol)
         if el is not None:

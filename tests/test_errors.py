@@ -177,9 +177,11 @@ def test_compression_stops_and_keeps_increments():
     s.prescribe(top, [0, 0, 4.0], history=[(0, 0), (1, 1), (2, -0.5)])
     res = sp.solve(s, increments=20)
     assert res.status == "slack"
-    # unloading: the member with the largest compressive force is named
-    assert re.search(r"strip 0 'stalk' segment 0 went into compression \(lambda_e = 0\.9",
-                     res.message)
+    # unloading: a member left shorter than stress-free is named (when every
+    # member at the junction is slack the junction is a mechanism: which one
+    # is shortest depends on where the iteration left it)
+    assert re.search(r"strip \d( '\w+')? segment 0 went into compression "
+                     r"\(lambda_e = 0\.9\d+\)", res.message)
     assert res.message.startswith(f"increment {res.failed_increment} ")
     assert 10 <= res.n_increments < 20          # every loading increment kept
     assert res.n_increments == res.failed_increment - 1

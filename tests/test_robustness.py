@@ -1,0 +1,165 @@
+"""Robustness suite at CI size (the full suite: benchmarks/robustness.py).
+
+Every solvable scene completes: random staple pins of both readings under
+both boundary conditions and both formulations, tension-only trees of 10^4
+members with the cone property (checked here by a feasibility LP), stiff and
+soft scenes, and the rigid substrate.  A completed run has no NaN, no free
+node below the substrate and equilibrium at its free DOFs to the tolerance
+the solver reports.
+"""
+import numpy as np
+import pytest
+
+import skfem_peel as sp
+from skfem_peel.build import double_peel, hierarchy, staple_pin
+
+
+def _clean(res, scene_model=None):
+    assert res.ok, res.message
+    assert np.all(np.isfinite(res.peel_length)) and np.all(np.isfinite(res.reactions))
+    if res.store == "full":
+        x = res.positions
+        assert np.all(np.isfinite(x))
+        m = res.model
+        h = np.einsum('kij,i->kj', x - m.substrate_point[None, :, None], m.substrate_normal)
+        assert h.min() > -1e-9 * max(1.0, float(np.abs(m.X).max()))
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+@pytest.mark.parametrize("orientation", ["random", "random_peel"])
+@pytest.mark.parametrize("bc", ["I", "II"])
+def test_random_staple_pins_complete(bc, orientation, formulation):
+    """Seeds 26, 36, 85, 86 of the random BC II pin stopped the old solver
+    ("Newton did not converge in 25 iterations"); all of these complete."""
+    for seed in (26, 36, 85, 86):
+        scene, info = staple_pin(orientation=orientation, seed=seed, bc=bc, contrast=10.0)
+        res = sp.solve(scene, increments=50, tension_only="slack", substrate="contact",
+                       formulation=formulation)
+        _clean(res)
+        # equilibrium at the free junctions to the tolerance (contact forces aside)
+        free = info["junctions"][1:] if bc == "II" else []
+        for j in free:
+            R = res.reaction(int(j))[-1]
+            if int(j) not in res.contact_nodes[-1]:
+                assert np.linalg.norm(R) < 1e-7
+
+
+def _strictly_tense_equilibrium_exists(model):
+    """Feasibility LP: member forces N >= 1 in equilibrium at every free DOF.
+    A tension-only structure that has one carries small loads with every
+    member taut (no first-order mechanism)."""
+    from scipy.optimize import linprog
+    from scipy.sparse import coo_matrix
+
+    m = model
+    d = m.X[:, m.t[1]] - m.X[:, m.t[0]]
+    n = d / np.linalg.norm(d, axis=0)
+    rows, cols, vals = [], [], []
+    for c in range(3):              # equilibrium rows of the free DOFs
+        for end, sign in ((1, 1.0), (0, -1.0)):
+            rows.append(m.dof[c, m.t[end]])
+            cols.append(np.arange(m.nelems))
+            vals.append(sign * n[c])
+    A = coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                   shape=(m.dof.size, m.nelems)).tocsr()[m.free_dofs]
+    res = linprog(np.zeros(m.nelems), A_eq=A, b_eq=np.zeros(A.shape[0]),
+                  bounds=(1.0, None), method="highs")
+    return res.status == 0
+
+
+def test_tree_generator_has_no_first_order_mechanism():
+    scene, info = hierarchy(levels=5, branching=3, leaves="fixed", delta=0.5)
+    assert _strictly_tense_equilibrium_exists(scene.compile())
+    # a fan that does not surround its parent's direction does not have one
+    s = sp.Scene()
+    top, j = s.add_node([0, 0, 10.0]), s.add_node([0, 0, 5.0])
+    s.add_strip(top, j, E=3.0, A=1.0)
+    ends = s.add_nodes(np.array([[1.0, 2.0, 3.0], [0.0, 1.0, -1.0], [0.0, 0.0, 0.0]]))
+    s.add_strips(np.full(3, j), ends, E=3.0, A=1.0)
+    s.prescribe(top, [0, 0, 0.1])
+    for e in ends:
+        s.fix(int(e))
+    assert not _strictly_tense_equilibrium_exists(s.compile())
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_tension_only_elastic_tree_1e4_members(formulation):
+    scene, info = hierarchy(levels=7, branching=3, leaves="fixed", delta=0.5)
+    assert info["n_members"] == 9841
+    res = sp.solve(scene, increments=5, tension_only="slack", store="history",
+                   formulation=formulation)
+    _clean(res)
+    assert res.reactions[-1, 2, 0] > 0
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_peeling_tree_1e4_members(formulation):
+    scene, info = hierarchy(levels=7, branching=3, J=1.0 / 3 ** 8, delta=2.0)
+    res = sp.solve(scene, increments=10, tension_only="slack", store="history",
+                   formulation=formulation)
+    _clean(res)
+    assert np.sum(res.peel_length[-1] > 0) > 1000
+
+
+def _stalk(E_stalk, J=0.01):
+    s = sp.Scene()
+    top = s.add_node([2.0, 1.0, 20.0])
+    j = s.add_node([0.0, 0.0, 5.0])
+    s.add_strip(top, j, E=E_stalk, A=1.0)
+    for k in range(3):
+        d = np.array([np.cos(2.1 * k), np.sin(2.1 * k), 0.0])
+        s.add_peeling_strip(j, 3.0 * d, d, E=3.0, A=1.0, b=1.0, J=J)
+    s.prescribe(top, [10.0, 5.0, 40.0])
+    return s, j
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+@pytest.mark.parametrize("E_stalk", [3e-8, 3.0, 3e8])
+def test_stiffness_ratios_of_1e8(E_stalk, formulation):
+    """A stalk 1e8 times stiffer (or softer) than its arms: the convergence
+    test follows the force scale and the round-off level, the run completes
+    and the free junction is in equilibrium relative to the forces."""
+    s, j = _stalk(E_stalk)
+    res = sp.solve(s, increments=40, formulation=formulation)
+    _clean(res)
+    F = np.abs(res.axial_force[-1]).max()
+    assert np.linalg.norm(res.reaction(j)[-1]) < 1e-6 * F + 1e-8
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+@pytest.mark.parametrize("J", [1e-9, 1e-3, 1e6])
+def test_adhesion_from_1e_9_to_1e6(J, formulation):
+    """J = 1e6: nothing can peel, the arms are stretched far beyond
+    lambda_e = e where the log-strain force falls (a non-convex energy):
+    the shifted Newton iteration still finds an equilibrium."""
+    s, j = _stalk(30.0, J)
+    res = sp.solve(s, increments=40, formulation=formulation, tension_only="slack")
+    _clean(res)
+    if J >= 1e6:
+        assert np.all(res.peel_length == 0)
+    else:
+        assert res.peel_length[-1].min() > 1.0
+
+
+def test_node_pulled_through_the_substrate_stops_or_rests_on_it():
+    """The old solver let a free node cross the rigid substrate and called the
+    run completed.  A random staple pin whose end junction goes slack: "stop"
+    ends the run naming the node, "contact" keeps it above the substrate (a
+    node below the substrate is never held there by taut members, whose ends
+    are all above it: it sits in a slack region where any position is an
+    equilibrium, and contact picks one above); a prescribed node driven below
+    it (Case I pulled down) stops the run in either mode."""
+    scene, info = staple_pin(orientation="random", seed=22, bc="II", contrast=10.0)
+    res = sp.solve(scene, increments=50, tension_only="slack")
+    assert res.status == "substrate", res.message
+    assert "node 5 'J6' went below the rigid substrate" in res.message
+    assert res.n_increments == res.failed_increment - 1 > 0
+    res = sp.solve(scene, increments=50, tension_only="slack", substrate="contact")
+    _clean(res)                       # no node below the substrate
+    assert res.positions[:, 2, 5].min() >= 0.0
+    scene, info = double_peel("I", delta=30.0, alpha=-90.0)
+    for mode in ("stop", "contact"):
+        res = sp.solve(scene, increments=20, tension_only="slack", substrate=mode)
+        assert res.status == "substrate", res.message
+        assert "node 0 'apex' is prescribed below the rigid substrate" in res.message
+        assert res.positions[:, 2, info["apex"]].min() >= 0
