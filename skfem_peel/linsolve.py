@@ -136,10 +136,13 @@ class LinearSolver:
             from scipy.sparse.linalg import LinearOperator, gmres
 
             prec = LinearOperator(T.shape, matvec=self._qd.solve, dtype=float)
-            du, info = gmres(T.full, rhs, M=prec, rtol=rtol, atol=0.0, restart=30,
+            A = T.full
+            du, info = gmres(A, rhs, M=prec, rtol=rtol, atol=0.0, restart=30,
                              maxiter=5)
             if info != 0:
                 return None
+            self._last = lambda b: gmres(A, b, M=prec, rtol=rtol, atol=0.0, restart=30,
+                                         maxiter=5)[0]
         res = np.linalg.norm(T @ du - rhs)
         if not np.isfinite(res) or res > max(10 * rtol, 1e-10) * max(np.linalg.norm(rhs),
                                                                     1e-300):

@@ -56,11 +56,21 @@ logger = logging.getLogger(__name__)
 SIGMA = 1e-4          # Armijo constant
 ALPHA_MIN = 1e-12     # smallest step before the iteration has stalled
 #: Times a rejected full step is recomputed for members it makes taut again.
-MAX_CORRECTIONS = 2
+MAX_CORRECTIONS = 1
+#: Whether a rejected full step gets a Newton step of grace (:func:`_watchdog`).
+WATCHDOG = False
+#: Whether a rejected full step is tried with its second-order correction.
+SOC = True
 #: Iterations without the residual halving after which the paper's Newton
 #: iteration from the predictor gives up and restarts from the consistent
 #: solution of the increment.
 PATIENCE = 8
+#: Where the paper's Newton iteration starts: "predictor" (then the
+#: consistent solution if it makes no progress) or "consistent" (always).
+PAPER_FIRST = "predictor"
+#: Merit of the paper's Newton iteration: "natural" (Deuflhard's natural
+#: monotonicity test) or "residual" (the residual norm).
+PAPER_MERIT = "natural"
 
 
 @dataclass
@@ -82,13 +92,14 @@ class Stats:
     shifts: int = 0              # tangent shifted (not positive definite / singular)
     corrections: int = 0         # full steps recomputed with members taut again
     watchdog: int = 0            # rejected full steps given a Newton step of grace
+    second_order: int = 0        # second-order corrections tried
     restarts: int = 0            # paper: restarted from the consistent solution
     cutbacks: int = 0            # increment halvings
     residuals: list = field(default_factory=list)
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "watchdog", "restarts", "cutbacks")
+               "corrections", "watchdog", "second_order", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
@@ -201,6 +212,11 @@ class Energy:
     def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
         return it.energy_change(look) <= SIGMA * dec
 
+    def near_miss(self, it: Iterate, trial: Iterate, dec: float) -> bool:
+        """The rejected full step raised the energy by less than it was to
+        lower it at first order: a second-order miss, worth a step of grace."""
+        return it.energy_change(trial) < -dec
+
 
 class Residual:
     """``1/2 ||R||^2`` as merit: Newton directions of the (possibly
@@ -245,6 +261,49 @@ class Residual:
 
     def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
         return look.norm <= (1.0 - SIGMA) * it.norm
+
+    def near_miss(self, it: Iterate, trial: Iterate, dec: float) -> bool:
+        """The rejected full step less than doubled the residual."""
+        return trial.norm < 2.0 * it.norm
+
+
+class Natural(Residual):
+    """Deuflhard's natural monotonicity test (affine covariant Newton,
+    NLEQ-ERR): a step is accepted when the simplified Newton correction at
+    its end, ``dx_bar = -K^-1 R(x + alpha du)`` with the same factorization,
+    is shorter than ``(1 - alpha / 4)`` times the Newton correction ``du``.
+    The error is measured in displacements, not forces, so a stiff member
+    whose length a step gets slightly wrong (a huge force, a tiny length) does
+    not make a good step look bad, as the residual norm would."""
+    name = "natural"
+
+    def start_search(self, problem, du: np.ndarray) -> None:
+        self.problem = problem
+        self.du = du
+        self.du_norm = max(float(np.linalg.norm(du)), 1e-300)
+        self.bar = None
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        if trial.norm <= (1.0 - SIGMA * alpha) * it.norm:
+            return True                       # the residual falls: no doubt
+        bar = self.problem.linear.resolve(-trial.r)
+        if bar is None:
+            self.bar = None
+            return False
+        self.bar = bar
+        return float(np.linalg.norm(bar)) <= (1.0 - 0.25 * alpha) * self.du_norm
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        """Deuflhard's estimate ``1 / h`` of the step from the Kantorovich
+        quantity ``h = 2 ||dx_bar - (1 - alpha) du|| / (alpha^2 ||du||)``."""
+        if self.bar is None:
+            return super().next_alpha(it, trial, dec, alpha)
+        h = 2.0 * float(np.linalg.norm(self.bar - (1.0 - alpha) * self.du)) / (
+            alpha ** 2 * self.du_norm)
+        return 1.0 / max(h, 1e-300)
+
+    def near_miss(self, it, trial, dec) -> bool:
+        return False                          # the test itself sees through it
 
 
 def _model(problem: Problem, it: Iterate, taut):
@@ -292,6 +351,8 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     alpha = 1.0
     taut = np.zeros(0, np.int64)
     corrections = MAX_CORRECTIONS
+    if hasattr(merit, "start_search"):
+        merit.start_search(problem, du)
     while True:
         trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
                         l_p0=it.ev.l_p)
@@ -306,13 +367,25 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
                     corrections -= 1
                     taut = np.union1d(taut, new_taut)
                     du1 = _capped(merit.direction(problem, it, stats, taut), cfg)
-                    if merit.name == "residual" or float(it.g @ du1) < 0:
+                    if merit.name != "energy" or float(it.g @ du1) < 0:
                         stats.corrections += 1
                         logger.debug("full step rejected: %d slack members become "
                                      "taut; recomputed with them taut", new_taut.size)
                         du = du1
+                        if hasattr(merit, "start_search"):
+                            merit.start_search(problem, du)
                         continue
-                if watchdog and dec < 0:
+                if SOC and dec < 0:
+                    soc = _second_order_correction(problem, state, it, trial, alpha * du,
+                                                   taut, stats)
+                    if soc is not None:
+                        step2 = soc.x[free] - it.x[free]
+                        dec2 = merit.decrease(it, soc, step2)
+                        if merit.accepts(it, soc, step2, dec2, 1.0):
+                            logger.debug("full step rejected; accepted with its second-"
+                                         "order correction")
+                            return soc
+                if watchdog and WATCHDOG and dec < 0 and merit.near_miss(it, trial, dec):
                     look = _watchdog(problem, state, it, trial, dec, merit, cfg, stats)
                     if look is not None:
                         return look
@@ -325,6 +398,22 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         alpha = new
         if alpha < ALPHA_MIN:
             raise _Stalled()
+
+
+def _second_order_correction(problem, state, it, trial, du, taut, stats):
+    """The full step plus its second-order correction ``-K^-1 f2`` (one more
+    solve with the same factorization): ``f2`` are the forces of the members
+    the step lengthens at second order by turning them
+    (:meth:`Problem.second_order_forces`), the Maratos effect of a linear step
+    through a curved constraint (Fletcher's second-order correction)."""
+    f2 = problem.second_order_forces(it.ev, du, taut)
+    dc = problem.linear.resolve(-f2)
+    if dc is None:
+        return None
+    stats.second_order += 1
+    soc = iterate(problem, state, problem.add_free(trial.x, dc), stats,
+                  l_p0=trial.ev.l_p)
+    return soc if soc.finite() else None
 
 
 def _watchdog(problem, state, it, trial, dec, merit, cfg, stats):
@@ -401,12 +490,12 @@ def newton(problem: Problem, state: State, tau: float, cfg: Settings, merit_name
 
 
 def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
-    merit = Energy() if merit_name == "energy" else Residual()
+    merit = {"energy": Energy, "residual": Residual, "natural": Natural}[merit_name]()
     it = _start(problem, state, tau, stats, merit, x0)
     stats.residuals.append(it.norm)
     if problem.pattern is None:                       # every junction prescribed
         return _converged_state(state, tau, it), it.ev, stats
-    if merit_name == "residual":
+    if merit_name != "energy":
         merit.r0 = max(it.norm, 1e-300)
     tol = tolerance(problem, it, cfg)
     while it.norm > tol:
@@ -450,18 +539,21 @@ def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tu
     if that makes no progress, from the consistent solution of the same
     increment; if that fails, by continuation of the criterion from the
     consistent to the paper's in blended steps."""
-    try:
-        return newton(problem, state, tau, cfg, "residual", patience=PATIENCE)
-    except SolveError as exc:
-        first, stats = exc, exc.stats
-    logger.debug("paper Newton from the predictor failed (%s): restarting from the "
-                 "consistent solution", first)
+    if PAPER_FIRST == "predictor":
+        try:
+            return newton(problem, state, tau, cfg, PAPER_MERIT, patience=PATIENCE)
+        except SolveError as exc:
+            first, stats = exc, exc.stats
+        logger.debug("paper Newton from the predictor failed (%s): restarting from the "
+                     "consistent solution", first)
+    else:
+        first, stats = SolveError("paper Newton"), Stats()
     consistent = problem.with_criterion(phi_consistent, "consistent")
     s_c, _, st = minimize(consistent, state, tau, cfg)
     stats = stats.then(st)
     stats.restarts += 1
     try:
-        s, ev, st = newton(problem, state, tau, cfg, "residual", x0=s_c.x)
+        s, ev, st = newton(problem, state, tau, cfg, PAPER_MERIT, x0=s_c.x)
         return s, ev, stats.then(st)
     except SolveError as exc:
         stats = stats.add(exc.stats)
@@ -472,7 +564,7 @@ def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tu
         s_next = min(1.0, done + ds)
         stage = problem if s_next == 1.0 else problem.with_criterion(blend(s_next), "paper")
         try:
-            s_new, ev, st = newton(stage, state, tau, cfg, "residual", x0=s_prev.x)
+            s_new, ev, st = newton(stage, state, tau, cfg, PAPER_MERIT, x0=s_prev.x)
         except SolveError as exc:
             stats = stats.add(exc.stats)
             ds *= 0.5

@@ -291,6 +291,28 @@ class Problem:
         symmetric = corr is None or self.formulation == "consistent"
         return self.pattern.assemble(k, corr, nodes, symmetric)
 
+    def second_order_forces(self, ev: Evaluation, du: np.ndarray, taut=None) -> np.ndarray:
+        """Residual at the free DOFs that the step ``du`` adds at second order
+        by lengthening members it turns: ``dN/dl |du_perp|^2 / (2 l)`` along
+        each member (``du_perp`` the relative move across it; moving fronts,
+        whose stiffness the return map takes, excluded; ``taut``: slack
+        members modelled as taut, with ``dN/dl = EA / l*``)."""
+        m = self.model
+        ms = ev.ms
+        D = np.zeros((3, m.nnodes))
+        D[self.free_comp, self.free_node] = du
+        rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
+        along = np.einsum('ij,ij->j', rel, ms["n"])
+        dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms["l"]
+        k = ms["dN_dl"]
+        if taut is not None and len(taut):
+            k = k.copy()
+            k[taut] = self.EA[taut] / ms["l_star"][taut]
+        F = k * dl2
+        F[m.peel_elem[ev.moving]] = 0.0
+        return internal_forces(dict(N=F, n=ms["n"]), m.t, m.nnodes)[self.free_comp,
+                                                                  self.free_node]
+
     def anticipated_force(self, ev: Evaluation, members) -> np.ndarray:
         """The tension slack ``members`` would carry once taut: what balances
         the out-of-balance force at their free ends along them (a slack
