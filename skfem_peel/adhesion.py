@@ -133,6 +133,17 @@ class Adhesion:
                     out[hit] = prof.snap(lo[hit], hi[hit])
         return out
 
+    def energy_of(self, members, l_p):
+        """Adhesion energy ``b int_0^{l_p} J ds`` of the peeling members
+        ``members`` at their peel lengths ``l_p``."""
+        E = self.J_const[members] * self.b[members] * l_p
+        if self.any_profile:
+            for prof, ix in self.groups:
+                hit = np.nonzero(np.isin(members, ix))[0]
+                if hit.size:
+                    E[hit] = prof.integral(l_p[hit]) * self.b[members[hit]]
+        return E
+
     def energy(self, l_p):
         """Adhesion energy ``b int_0^{l_p} J ds`` of every member, ``(..., npeel)``."""
         l_p = np.asarray(l_p, dtype=float)

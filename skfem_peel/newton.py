@@ -93,13 +93,14 @@ class Stats:
     corrections: int = 0         # full steps recomputed with members taut again
     watchdog: int = 0            # rejected full steps given a Newton step of grace
     second_order: int = 0        # second-order corrections tried
+    local: int = 0               # member evaluations of local relaxations
     restarts: int = 0            # paper: restarted from the consistent solution
     cutbacks: int = 0            # increment halvings
     residuals: list = field(default_factory=list)
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "watchdog", "second_order", "restarts", "cutbacks")
+               "corrections", "watchdog", "second_order", "local", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
@@ -441,6 +442,39 @@ def _watchdog(problem, state, it, trial, dec, merit, cfg, stats):
     return look
 
 
+# -- local relaxation ----------------------------------------------------------------
+
+#: Whether the iteration relaxes its worst junctions locally after every step
+#: (:mod:`skfem_peel.relax`), and which: those whose residual is above
+#: ``RELAX_HOT`` times the largest, on scenes with at least
+#: ``RELAX_MIN_NODES`` free nodes (below that a global iteration costs less
+#: than the relaxation's fixed costs).
+RELAX = True
+RELAX_HOT = 0.1
+RELAX_MIN_NODES = 1000
+
+
+def _relax(problem, state, it, stats, residual):
+    """Relax the junctions with the largest residuals locally
+    (:mod:`skfem_peel.relax`); the relaxed iterate replaces ``it`` if it is
+    better by the merit (energy, or residual norm for the paper's criterion)."""
+    if getattr(problem, "_relaxation", None) is None:
+        from .relax import Relaxation
+        problem._relaxation = Relaxation(problem)
+    m = problem.model
+    R = np.zeros((3, m.nnodes))
+    R[problem.free_comp, problem.free_node] = it.r
+    rn = np.linalg.norm(R, axis=0)
+    hot = np.nonzero(rn > RELAX_HOT * rn.max())[0]
+    x = it.x.copy()
+    stats.local += problem._relaxation.relax(x, state.l_p, state.detached, it.ev.l_p, hot,
+                                             residual=residual)
+    new = iterate(problem, state, x, stats, l_p0=it.ev.l_p)
+    if new.finite() and (new.norm < it.norm if residual else it.energy_change(new) <= 0):
+        return new
+    return it
+
+
 # -- the iteration -----------------------------------------------------------------
 
 def _start(problem, state, tau, stats, merit, x0=None):
@@ -519,6 +553,8 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
             raise SolveError(f"Newton stalled at residual {it.norm:.3e} > tol {tol:.3g} "
                              f"(no step lowers the {merit.name}; largest at "
                              f"{_worst(problem, it.r)})", status="diverged") from None
+        if RELAX and it.norm > tol and problem.free_nodes.size >= RELAX_MIN_NODES:
+            it = _relax(problem, state, it, stats, merit.name != "energy")
         stats.iterations += 1
         stats.residuals.append(it.norm)
         logger.debug("iteration %d: residual %.3e, %d fronts moving, %d slack",

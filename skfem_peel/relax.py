@@ -1,0 +1,184 @@
+"""Local nonlinear relaxation of junctions (nonlinear block Gauss-Seidel).
+
+Between global Newton steps, the junctions where the quadratic model was most
+wrong — junctions held almost only by cables that go slack and taut again, or
+by fronts that start and stop — are brought to their own equilibrium with
+their neighbours held: for each such node the local energy (its members and
+their adhesion) is minimized over its three coordinates by a batched 3x3
+Newton iteration with a backtracking search, one colour class of an
+independent-set colouring at a time (no two nodes of a class share a member,
+so their local problems are independent).  Every local step lowers the local
+and so the global energy: the relaxation cannot spoil the global iteration's
+convergence, only save it iterations.
+"""
+import numpy as np
+from scipy.sparse import coo_matrix
+
+from .element import member_state, peel_tangent_correction, tangent_blocks
+from .peel import return_map
+
+SIGMA = 1e-4
+
+
+def colouring(A, nodes, w):
+    """Independent-set colouring of ``nodes`` in the node graph ``A`` (no two
+    of one colour adjacent), Jones-Plassmann with the priorities ``w``: a
+    list of node arrays, one per colour."""
+    sub = A[nodes][:, nodes].tocsr()
+    wn = w[nodes]
+    todo = np.ones(nodes.size, bool)
+    out = []
+    while todo.any():
+        wu = np.where(todo, wn, -1.0)
+        nb = sub.multiply(wu[None, :]).max(axis=1).toarray().ravel() if sub.nnz else \
+            np.full(nodes.size, -1.0)
+        pick = todo & (wu > nb)
+        out.append(nodes[pick])
+        todo &= ~pick
+    return out
+
+
+class Relaxation:
+    """Local relaxation data of one :class:`~skfem_peel.problem.Problem`."""
+
+    def __init__(self, problem):
+        m = problem.model
+        self.problem = problem
+        ends = np.concatenate((m.t[0], m.t[1]))
+        elem = np.tile(np.arange(m.nelems), 2)
+        order = np.argsort(ends, kind="stable")
+        self.ptr = np.concatenate(([0], np.cumsum(np.bincount(ends, minlength=m.nnodes))))
+        self.members = elem[order]                 # members of node i: ptr[i]:ptr[i+1]
+        self.peel_of = np.full(m.nelems, -1)
+        self.peel_of[m.peel_elem] = np.arange(m.npeel)
+        A = coo_matrix((np.ones(m.nelems), (m.t[0], m.t[1])), shape=(m.nnodes, m.nnodes))
+        self.graph = ((A + A.T) > 0).astype(float).tocsr()
+        self.priority = np.random.default_rng(0).random(m.nnodes)
+        # free components of every node (fixed ones are not moved)
+        self.free_mask = np.zeros((3, m.nnodes), bool)
+        self.free_mask[problem.free_comp, problem.free_node] = True
+
+    def _gather(self, S):
+        """Members of the nodes ``S`` and the position of their owner in ``S``."""
+        cnt = self.ptr[S + 1] - self.ptr[S]
+        start = np.repeat(self.ptr[S], cnt)
+        offs = np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        return self.members[start + offs], np.repeat(np.arange(S.size), cnt)
+
+    def local_state(self, x, S, E, own, l_p_n, detached, l_p0, energy_only=False,
+                    residual=False):
+        """Member state of the members ``E`` of nodes ``S`` at positions
+        ``x`` (the owners' coordinates are trial ones), their energies and the
+        local gradient and 3x3 Hessian of every node of ``S``."""
+        pb = self.problem
+        m = pb.model
+        p = self.peel_of[E]
+        is_p = p >= 0
+        ip = p[is_p]
+        lp_e = np.zeros(E.size)
+        xe = np.take(x, m.t[1, E], axis=1)
+        moving = np.zeros(E.size, bool)
+        attached = is_p.copy()
+        if ip.size:
+            live = ~detached[ip]
+            attached[np.nonzero(is_p)[0][~live]] = False
+            ipl = ip[live]
+            if ipl.size:
+                lp, act, mov, _ = return_map(
+                    np.take(x, m.t[0, E[is_p][live]], axis=1), m.X_e[:, ipl], m.n_p[:, ipl],
+                    pb.l0_p[ipl], l_p_n[ipl], pb.EA_p[ipl], m.adhesion, ipl, pb.phi_fn,
+                    tension_only=True, l_p0=None if l_p0 is None else l_p0[ipl])
+                where = np.nonzero(is_p)[0][live]
+                lp_e[where] = lp
+                moving[where] = mov
+                xe[:, where] = m.X_e[:, ipl] + lp * m.n_p[:, ipl]
+        loc_t = np.vstack((np.arange(E.size), E.size + np.arange(E.size)))
+        xx = np.hstack((np.take(x, m.t[0, E], axis=1), xe))
+        off = np.zeros(E.size, bool)
+        if ip.size:
+            off[np.nonzero(is_p)[0][detached[ip]]] = True
+        ms = member_state(xx, loc_t, m.l0[E], pb.EA[E], lp_e, off if off.any() else None)
+        slack = (ms["lam_e"] < 1.0) & ~off
+        ms["N"][slack] = 0.0
+        ms["dN_dl"][slack] = 0.0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            W = np.where(slack | off, 0.0,
+                         0.5 * pb.EA[E] * ms["l_star"] * np.log(ms["lam_e"]) ** 2)
+        if ip.size:
+            Ad = np.zeros(E.size)
+            Ad[is_p] = m.adhesion.energy_of(ip, lp_e[is_p])
+            W = W + Ad
+        Wn = np.bincount(own, W, minlength=S.size)
+        if energy_only and not residual:
+            return Wn
+        # the owner is the start or the end of each member
+        sign = np.where(m.t[1, E] == S[own], 1.0, -1.0)
+        f = ms["N"] * ms["n"] * sign
+        g = np.empty((3, S.size))
+        for c in range(3):
+            g[c] = np.bincount(own, f[c], minlength=S.size)
+        if energy_only:                   # the merit is the local residual norm
+            return np.linalg.norm(np.where(self.free_mask[:, S], g, 0.0), axis=0)
+        k = tangent_blocks(ms, pb.N_floor)
+        mv = np.nonzero(moving)[0]
+        if mv.size:
+            ipm = self.peel_of[E[mv]]
+            Jb, dJb = m.adhesion.Jb(ipm, lp_e[mv])
+            corr = peel_tangent_correction(
+                np.take(x, m.t[0, E[mv]], axis=1), m.X_e[:, ipm], m.n_p[:, ipm],
+                pb.l0_p[ipm], lp_e[mv], pb.EA_p[ipm], Jb, dJb, pb.phi_fn, np.arange(mv.size))
+            k[:, :, mv] += corr
+        H = np.zeros((S.size, 9))
+        np.add.at(H, own, k.reshape(9, -1).T)
+        return Wn, g, H.reshape(-1, 3, 3)
+
+    def relax(self, x, l_p_n, detached, l_p, nodes, iterations=3, tol=0.0,
+              residual=False):
+        """Relax ``nodes`` (in place in ``x``); returns the number of local
+        member evaluations (a cost measure).  The local merit is the local
+        energy, or with ``residual`` (the paper's criterion, which has no
+        energy) the norm of the local residual."""
+        if nodes.size == 0:
+            return 0
+        cost = 0
+        for S in colouring(self.graph, nodes, self.priority):
+            E, own = self._gather(S)
+            fm = self.free_mask[:, S]                   # (3, |S|)
+            for _ in range(iterations):
+                W0, g, H = self.local_state(x, S, E, own, l_p_n, detached, l_p)
+                cost += E.size
+                g = np.where(fm, g, 0.0)
+                gn = np.linalg.norm(g, axis=0)
+                if residual:
+                    W0 = gn
+                act = gn > tol
+                if not act.any():
+                    break
+                # fixed components: identity rows and columns
+                Hm = H.copy()
+                for ci in range(3):
+                    fix = ~fm[ci]
+                    Hm[fix, ci, :] = 0.0
+                    Hm[fix, :, ci] = 0.0
+                    Hm[fix, ci, ci] = 1.0
+                try:
+                    d = -np.linalg.solve(Hm, g.T[:, :, None])[:, :, 0].T
+                except np.linalg.LinAlgError:
+                    break
+                d[:, ~act] = 0.0
+                slope = -gn if residual else np.einsum('ij,ij->j', g, d)
+                bad = ~(slope < 0)
+                d[:, bad] = 0.0
+                slope[bad] = 0.0
+                alpha = np.ones(S.size)
+                x0 = x[:, S].copy()
+                for _ls in range(8):
+                    x[:, S] = x0 + alpha * d
+                    W1 = self.local_state(x, S, E, own, l_p_n, detached, l_p, True, residual)
+                    cost += E.size
+                    ok = (W1 - W0 <= SIGMA * alpha * slope) | (slope == 0)
+                    if ok.all():
+                        break
+                    alpha = np.where(ok, alpha, 0.5 * alpha)
+                x[:, S] = x0 + np.where(ok, alpha, 0.0) * d
+        return cost

@@ -1,0 +1,80 @@
+"""Local relaxation of junctions: it lowers the energy, it finds a node's own
+equilibrium, and it changes how many iterations a solve takes, not its result."""
+import numpy as np
+import pytest
+
+import skfem_peel as sp
+from skfem_peel import newton
+from skfem_peel.build import hierarchy
+from skfem_peel.problem import Problem
+from skfem_peel.relax import Relaxation, colouring
+
+
+def _one_free_node():
+    """A node held by three strips to fixed points and two peeling arms."""
+    s = sp.Scene()
+    j = s.add_node([0.1, -0.2, 3.0], name="j")
+    anchors = s.add_nodes(np.array([[0.0, 4.0, -4.0], [0.0, 3.0, 3.0], [8.0, 7.0, 7.5]]))
+    s.add_strips(np.full(3, j), anchors, E=3.0, A=1.0)
+    for d in ([1.0, 0, 0], [0, -1.0, 0]):
+        s.add_peeling_strip(j, 2.0 * np.array(d), d, E=3.0, A=1.0, b=1.0, J=0.01)
+    for a in anchors:
+        s.prescribe(int(a), [0.0, 0.0, 1.5])
+    return s, j
+
+
+def test_relaxing_the_only_free_node_finds_its_equilibrium():
+    """With one free node the local problem is the whole problem: repeated
+    relaxation reaches the equilibrium the Newton solve finds."""
+    scene, j = _one_free_node()
+    res = sp.solve(scene, increments=1, formulation="consistent", tol=1e-12)
+    assert res.ok
+    m = scene.compile()
+    pb = Problem(m, "consistent")
+    x = m.X.copy()
+    pb.place_prescribed(x, 1.0)
+    lp_n = np.zeros(m.npeel)
+    det = np.zeros(m.npeel, bool)
+    rel = Relaxation(pb)
+    e0 = sum(map(np.sum, pb.energy(pb.evaluate(x.copy(), lp_n, det))))
+    for _ in range(30):
+        rel.relax(x, lp_n, det, None, np.array([j]))
+    ev = pb.evaluate(x, lp_n, det)
+    assert sum(map(np.sum, pb.energy(ev))) < e0
+    np.testing.assert_allclose(x[:, j], res.positions[-1][:, j], atol=1e-9)
+    np.testing.assert_allclose(ev.l_p, res.peel_length[-1], atol=1e-9)
+
+
+def test_colouring_is_an_independent_set_cover():
+    scene, _ = hierarchy(levels=3, branching=3, leaves="fixed")
+    m = scene.compile()
+    rel = Relaxation(Problem(m))
+    nodes = rel.problem.free_nodes
+    classes = colouring(rel.graph, nodes, rel.priority)
+    assert np.array_equal(np.sort(np.concatenate(classes)), np.sort(nodes))
+    for c in classes:
+        inside = np.zeros(m.nnodes, bool)
+        inside[c] = True
+        assert not np.any(inside[m.t[0]] & inside[m.t[1]])    # no member inside a class
+
+
+@pytest.mark.parametrize("formulation", ["consistent", "paper"])
+def test_relaxation_changes_the_cost_not_the_result(formulation, monkeypatch):
+    """A 5-level tree (1365 free nodes: relaxed by default): the same reaction
+    curve and peel lengths with and without relaxation, to the tolerance."""
+    scene, info = hierarchy(levels=5, branching=4, J=1.0 / 4 ** 6, delta=2.0)
+    m = scene.compile()
+    assert m.free_dofs.size // 3 >= newton.RELAX_MIN_NODES
+    local = []
+    runs = []
+    for relax in (True, False):
+        monkeypatch.setattr(newton, "RELAX", relax)
+        runs.append(sp.solve(m, increments=20, tension_only="slack", store="history",
+                             formulation=formulation,
+                             callback=lambda k, s, e, st: local.append(st.local)))
+    a, b = runs
+    assert a.ok and b.ok
+    assert sum(local) > 0
+    F = np.abs(a.reactions).max()
+    np.testing.assert_allclose(a.reactions, b.reactions, atol=1e-7 * F)
+    np.testing.assert_allclose(a.peel_length, b.peel_length, atol=1e-6)
