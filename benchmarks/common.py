@@ -148,7 +148,7 @@ class Instrument:
     """Time the parts of skfem_peel's Newton iteration without touching its code.
 
     Wraps (monkeypatches, for the duration of a ``with`` block) the functions
-    ``skfem_peel.solver`` calls: the return map (eqs. 17-22), the element
+    ``skfem_peel.problem`` calls: the return map (eqs. 17-22), the element
     kernel (``member_state``, ``tangent_blocks``, ``peel_tangent_correction``),
     the assembly (``internal_forces``, ``Pattern.assemble`` and the gathers
     ``Tangent._gather`` that lay the values out for a solver, which run inside
@@ -191,7 +191,8 @@ class Instrument:
         self._undo.append((owner, name, orig))
 
     def __enter__(self):
-        from skfem_peel import assembly, linsolve, peel, solver
+        from skfem_peel import assembly, linsolve, peel
+        from skfem_peel import problem as solver      # where the kernels are called
         if self.count_return_map:
             # count the evaluations of phi inside each return_map call
             phi_orig, rm_orig, n, per_call = peel.phi_and_slope, solver.return_map, [0], \
@@ -217,6 +218,8 @@ class Instrument:
         self._wrap(assembly.Pattern, "assemble", "Pattern.assemble")
         self._wrap(assembly.Tangent, "_gather", "Tangent.gather")
         self._wrap(linsolve.LinearSolver, "solve", "linear_solve")
+        self._wrap(linsolve.LinearSolver, "solve_spd", "linear_solve")
+        self._wrap(linsolve.LinearSolver, "resolve", "linear_solve")
         init, seen = linsolve.LinearSolver.__init__, self.linear_solvers
 
         def ls_init(obj, *a, **k):
