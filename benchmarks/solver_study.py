@@ -91,10 +91,13 @@ def _fixed_tree(sp, levels, branching, delta):
 
 
 def _stalk(sp, E_stalk, J=0.01):
+    """``build.stalk`` (written out for a baseline that has no such builder)."""
+    from skfem_peel import build
+    if hasattr(build, "stalk"):
+        return build.stalk(E_stalk, J=J)[0]
     import numpy as np
     s = sp.Scene()
-    top = s.add_node([2.0, 1.0, 20.0])
-    j = s.add_node([0.0, 0.0, 5.0])
+    top, j = s.add_node([2.0, 1.0, 20.0]), s.add_node([0.0, 0.0, 5.0])
     s.add_strip(top, j, E=E_stalk, A=1.0)
     for k in range(3):
         d = np.array([np.cos(2.1 * k), np.sin(2.1 * k), 0.0])

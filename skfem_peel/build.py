@@ -39,6 +39,25 @@ def double_peel(case="I", E=3.0, J=0.01, A=1.0, b=1.0, arm_length=10.0,
     return scene, dict(apex=apex, arms=arms, displacement=np.array(U))
 
 
+def stalk(E_stalk=30.0, n_arms=3, E=3.0, A=1.0, b=1.0, J=0.01, pull=(10.0, 5.0, 40.0)):
+    """A stalk from a loaded point down to a free junction carrying ``n_arms``
+    peeling arms of length 3 (unit width and thickness) at azimuths
+    ``2.1 k``: the smallest network with a free junction.  ``E_stalk / E`` is
+    the stiffness contrast (``1e8`` and ``1e-8`` are the robustness tests'
+    extremes); the top is pulled by ``pull``."""
+    scene = Scene()
+    top = scene.add_node([2.0, 1.0, 20.0], name="top")
+    j = scene.add_node([0.0, 0.0, 5.0], name="junction")
+    scene.add_strip(top, j, E=E_stalk, A=A, name="stalk")
+    arms = []
+    for k in range(n_arms):
+        d = np.array([np.cos(2.1 * k), np.sin(2.1 * k), 0.0])
+        arms.append(scene.add_peeling_strip(j, 3.0 * d, d, E=E, A=A, b=b, J=J,
+                                            name=f"arm{k}"))
+    scene.prescribe(top, list(pull))
+    return scene, dict(loaded=top, junction=j, arms=arms)
+
+
 def _clean(v, eps=1e-12):
     return 0.0 if abs(v) < eps else float(v)
 

@@ -12,7 +12,8 @@ import numpy as np
 
 #: Trailing per-increment columns of ``history.csv`` after the node and strip ones.
 STAT_COLUMNS = ("n_peeling", "n_slack", "n_detached", "n_mechanism_nodes",
-                "newton_iterations", "residual", "cutbacks")
+                "n_contact_nodes", "newton_iterations", "factorizations", "residual",
+                "cutbacks")
 
 
 def prescribed_nodes(model):
@@ -115,7 +116,9 @@ def history_table(result):
              np.asarray(n_slack, dtype=float),
              result.detached.sum(axis=1).astype(float),
              np.array([len(mm) for mm in result.mechanisms], dtype=float),
+             np.array([len(c) for c in result.contact_nodes], dtype=float),
              np.asarray(result.newton_iterations, dtype=float),
+             np.asarray(result.factorizations, dtype=float),
              np.array([r[-1] if len(r) else 0.0 for r in result.residuals]),
              np.asarray(result.cutbacks, dtype=float)]
     return names, np.column_stack(cols)
@@ -125,8 +128,8 @@ def write_history(result, path):
     """Write ``history.csv`` for ``result``; returns the path."""
     names, table = history_table(result)
     path = Path(path)
-    ints = {"increment", "n_peeling", "n_detached", "n_mechanism_nodes",
-            "newton_iterations", "cutbacks"}
+    ints = {"increment", "n_peeling", "n_detached", "n_mechanism_nodes", "n_contact_nodes",
+            "newton_iterations", "factorizations", "cutbacks"}
     is_int = np.array([n in ints or n.endswith(".state") for n in names])
     with open(path, "w", newline="") as f:
         w = csv.writer(f)

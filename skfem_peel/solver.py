@@ -17,7 +17,7 @@ from typing import Callable, Optional
 import numpy as np
 
 from .errors import SceneError
-from .newton import Settings, Stats
+from .iterate import Settings, Stats
 from .options import OPTIONS, check
 from .problem import Problem, State
 

@@ -97,6 +97,8 @@ def test_run_writes_series_history_and_plots(case_run):
     np.testing.assert_array_equal(h["left.l_p"], res.peel_length[:, 0])
     np.testing.assert_array_equal(h["right.l_p"], res.peel_length[:, 1])
     np.testing.assert_array_equal(h["newton_iterations"], res.newton_iterations)
+    np.testing.assert_array_equal(h["factorizations"], res.factorizations)
+    np.testing.assert_array_equal(h["n_contact_nodes"], [len(c) for c in res.contact_nodes])
     np.testing.assert_array_equal(h["n_peeling"], res.peeling.sum(axis=1))
     # the series
     entries = ET.parse(out / "peel.pvd").getroot().findall("./Collection/DataSet")

@@ -60,11 +60,11 @@ def test_colouring_is_an_independent_set_cover():
 
 @pytest.mark.parametrize("formulation", ["consistent", "paper"])
 def test_relaxation_changes_the_cost_not_the_result(formulation, monkeypatch):
-    """A 5-level tree (1365 free nodes: relaxed by default): the same reaction
-    curve and peel lengths with and without relaxation, to the tolerance."""
+    """A 5-level tree (1365 free nodes, relaxed here): the same reaction curve
+    and peel lengths with and without relaxation, to the tolerance."""
     scene, info = hierarchy(levels=5, branching=4, J=1.0 / 4 ** 6, delta=2.0)
     m = scene.compile()
-    assert m.free_dofs.size // 3 >= newton.RELAX_MIN_NODES
+    monkeypatch.setattr(newton, "RELAX_MIN_NODES", 1000)
     local = []
     runs = []
     for relax in (True, False):

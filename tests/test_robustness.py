@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import skfem_peel as sp
-from skfem_peel.build import double_peel, hierarchy, staple_pin
+from skfem_peel.build import double_peel, hierarchy, stalk, staple_pin
 
 
 def _clean(res, scene_model=None):
@@ -102,15 +102,8 @@ def test_peeling_tree_1e4_members(formulation):
 
 
 def _stalk(E_stalk, J=0.01):
-    s = sp.Scene()
-    top = s.add_node([2.0, 1.0, 20.0])
-    j = s.add_node([0.0, 0.0, 5.0])
-    s.add_strip(top, j, E=E_stalk, A=1.0)
-    for k in range(3):
-        d = np.array([np.cos(2.1 * k), np.sin(2.1 * k), 0.0])
-        s.add_peeling_strip(j, 3.0 * d, d, E=3.0, A=1.0, b=1.0, J=J)
-    s.prescribe(top, [10.0, 5.0, 40.0])
-    return s, j
+    scene, info = stalk(E_stalk, J=J)
+    return scene, info["junction"]
 
 
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])

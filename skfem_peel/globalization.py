@@ -1,0 +1,319 @@
+"""Globalization of the Newton iteration: merit functions and the line search.
+
+* :class:`Energy` — the reduced potential (consistent formulation): descent
+  directions of a positive definite (shifted if need be) tangent, Armijo
+  decrease of the energy, with the gradients taking over where an energy
+  change is below its round-off.
+* :class:`Residual` — ``1/2 ||R||^2``.
+* :class:`Natural` — Deuflhard's natural monotonicity test (the paper's
+  criterion, which has no potential): the simplified Newton correction at the
+  end of a step must be shorter than the step.
+
+:func:`line_search` takes the full Newton step, then two remedies for the two
+ways the quadratic model of a tension-only network fails, before it cuts the
+step:
+
+* slack members that the step makes taut again (the model had them carrying
+  nothing; the energy meets their stiffness): the step is recomputed with
+  them modelled as taut springs that first close their gap;
+* a stiff member turned by the step is lengthened at second order and the
+  merit rises although the step is right (the Maratos effect of constrained
+  optimization): the step is tried with its second-order correction, the
+  forces of those elongations solved with the same factorization.
+
+A watchdog (one Newton step of grace for a rejected step) is available as
+:data:`WATCHDOG`, off by default.  Every decision is logged (DEBUG).
+"""
+import logging
+
+import numpy as np
+
+from .errors import SolveError
+from .iterate import Iterate, Settings, Stats, iterate
+from .problem import Problem, State
+
+logger = logging.getLogger(__name__)
+
+SIGMA = 1e-4          # Armijo constant
+ALPHA_MIN = 1e-12     # smallest step before the iteration has stalled
+#: Times a rejected full step is recomputed for members it makes taut again.
+MAX_CORRECTIONS = 1
+#: Whether a rejected full step gets a Newton step of grace (:func:`_watchdog`).
+WATCHDOG = False
+#: Whether a rejected full step is tried with its second-order correction.
+SOC = True
+
+
+class Energy:
+    """The reduced potential as merit: descent directions from a positive
+    definite (shifted if need be) tangent, Armijo decrease of ``Phi``."""
+    name = "energy"
+
+    def better(self, it: Iterate, other: Iterate) -> bool:
+        return it.energy_change(other) < 0
+
+    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
+        """``K du = -r`` (``taut``: slack members modelled as taut springs with
+        a gap), ``K`` shifted by ``mu D`` (``D`` the axial stiffness at each
+        DOF) until positive definite, so ``du`` lowers the energy."""
+        K, rhs = _model(problem, it, taut)
+        mu = 0.0
+        while True:
+            T = K if mu == 0.0 else K.shifted(mu * problem.D)
+            try:
+                du, pd = problem.linear.solve_spd(T, rhs)
+            except SolveError:
+                du, pd = None, False                 # singular (SuperLU)
+            stats.factorizations += 1
+            if du is not None and np.all(np.isfinite(du)):
+                if pd or (pd is None and rhs @ du > 0 and du @ (T @ du) > 0):
+                    return du
+            mu = _next_shift(mu, stats)
+
+    def decrease(self, it: Iterate, trial: Iterate, step: np.ndarray) -> float:
+        """First-order change of the merit along the actual step (< 0: descent)."""
+        return float(it.g @ step)
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        if dec >= 0:
+            return False
+        if it.energy_change(trial) <= SIGMA * dec:
+            return True
+        # below its round-off the energy change says nothing: the gradients do
+        # (trapezoidal estimate of the change)
+        return abs(dec) < 1e3 * it.noise() and 0.5 * (dec + float(trial.g @ step)) <= SIGMA * dec
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        """Minimizer of the quadratic through Phi(0), Phi'(0), Phi(alpha)."""
+        slope = dec / alpha
+        q = -slope * alpha ** 2 / (2.0 * (it.energy_change(trial) - slope * alpha))
+        return q
+
+    def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
+        return it.energy_change(look) <= SIGMA * dec
+
+    def near_miss(self, it: Iterate, trial: Iterate, dec: float) -> bool:
+        """The rejected full step raised the energy by less than it was to
+        lower it at first order: a second-order miss, worth a step of grace."""
+        return it.energy_change(trial) < -dec
+
+
+class Residual:
+    """``1/2 ||R||^2`` as merit: Newton directions of the (possibly
+    non-symmetric) tangent, whose slope along them is ``-||R||^2``."""
+    name = "residual"
+
+    def __init__(self, r0: float = 1.0):
+        self.r0 = r0
+
+    def better(self, it: Iterate, other: Iterate) -> bool:
+        return other.norm < it.norm
+
+    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
+        """``K du = -r``; a singular tangent is shifted by ``mu D``.  An
+        iterative solve (GMRES) is asked for a relative accuracy of the order
+        of the residual reduction so far (inexact Newton: the quadratic rate
+        is kept)."""
+        eta = min(1e-4, max(1e-13, 1e-2 * it.norm / self.r0))
+        K, rhs = _model(problem, it, taut)
+        mu = 0.0
+        while True:
+            T = K if mu == 0.0 else K.shifted(mu * problem.D)
+            f0 = problem.linear.factorizations
+            try:
+                du = problem.linear.solve(T, rhs, rtol=eta)
+            except SolveError:
+                du = None
+            stats.factorizations += max(1, problem.linear.factorizations - f0)
+            if du is not None and np.all(np.isfinite(du)):
+                return du
+            mu = _next_shift(mu, stats)
+
+    def decrease(self, it, trial, step) -> float:
+        return -it.norm ** 2                      # along the Newton direction
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        return trial.norm <= (1.0 - SIGMA * alpha) * it.norm
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        f0, f = 0.5 * it.norm ** 2, 0.5 * trial.norm ** 2
+        return f0 * alpha ** 2 / (f - f0 + 2.0 * f0 * alpha)
+
+    def lower(self, it: Iterate, look: Iterate, dec: float) -> bool:
+        return look.norm <= (1.0 - SIGMA) * it.norm
+
+    def near_miss(self, it: Iterate, trial: Iterate, dec: float) -> bool:
+        """The rejected full step less than doubled the residual."""
+        return trial.norm < 2.0 * it.norm
+
+
+class Natural(Residual):
+    """Deuflhard's natural monotonicity test (affine covariant Newton,
+    NLEQ-ERR): a step is accepted when the simplified Newton correction at
+    its end, ``dx_bar = -K^-1 R(x + alpha du)`` with the same factorization,
+    is shorter than ``(1 - alpha / 4)`` times the Newton correction ``du``.
+    The error is measured in displacements, not forces, so a stiff member
+    whose length a step gets slightly wrong (a huge force, a tiny length) does
+    not make a good step look bad, as the residual norm would."""
+    name = "natural"
+
+    def start_search(self, problem, du: np.ndarray) -> None:
+        self.problem = problem
+        self.du = du
+        self.du_norm = max(float(np.linalg.norm(du)), 1e-300)
+        self.bar = None
+
+    def accepts(self, it, trial, step, dec, alpha) -> bool:
+        if trial.norm <= (1.0 - SIGMA * alpha) * it.norm:
+            return True                       # the residual falls: no doubt
+        bar = self.problem.linear.resolve(-trial.r)
+        if bar is None:
+            self.bar = None
+            return False
+        self.bar = bar
+        return float(np.linalg.norm(bar)) <= (1.0 - 0.25 * alpha) * self.du_norm
+
+    def next_alpha(self, it, trial, dec, alpha) -> float:
+        """Deuflhard's estimate ``1 / h`` of the step from the Kantorovich
+        quantity ``h = 2 ||dx_bar - (1 - alpha) du|| / (alpha^2 ||du||)``."""
+        if self.bar is None:
+            return super().next_alpha(it, trial, dec, alpha)
+        h = 2.0 * float(np.linalg.norm(self.bar - (1.0 - alpha) * self.du)) / (
+            alpha ** 2 * self.du_norm)
+        return 1.0 / max(h, 1e-300)
+
+    def near_miss(self, it, trial, dec) -> bool:
+        return False                          # the test itself sees through it
+
+
+def _model(problem: Problem, it: Iterate, taut):
+    """Tangent and right-hand side of the Newton system at ``it``: nodes on
+    the substrate held there; ``taut`` slack members modelled as taut springs
+    with their gap, ``1/2 k (t + a.du)^2`` with ``t = l - l* < 0``."""
+    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut), it.on)
+    rhs = -it.r
+    if taut is not None and len(taut):
+        rhs = rhs - problem.gap_forces(it.ev, taut)
+    return K, rhs
+
+
+def _next_shift(mu: float, stats: Stats) -> float:
+    mu = 1e-8 if mu == 0.0 else 10.0 * mu
+    stats.shifts += 1
+    logger.debug("tangent shifted by %.1e D (not positive definite or singular)", mu)
+    if mu > 1e8:
+        raise SolveError(f"no usable Newton direction (tangent shifted by {mu:.0e} D)",
+                         status="singular")
+    return mu
+
+
+class Stalled(Exception):
+    """The line search found no step that lowers the merit function."""
+
+
+def _capped(du: np.ndarray, cfg: Settings) -> np.ndarray:
+    big = float(np.max(np.abs(du)))
+    return du * (cfg.max_step / big) if big > cfg.max_step else du
+
+
+def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
+                merit, cfg: Settings, stats: Stats, watchdog: bool = True) -> Iterate:
+    """The next iterate along the Newton direction ``du`` (see the module
+    docstring): the full step, recomputed up to :data:`MAX_CORRECTIONS` times
+    for slack members it makes taut again, given one Newton step of grace
+    (``watchdog``), then cut back (step lengths from a quadratic model of the
+    merit, kept in ``[alpha / 10, alpha / 2]``) until the merit decreases
+    sufficiently (Armijo)."""
+    du = _capped(du, cfg)
+    free = (problem.free_comp, problem.free_node)
+    alpha = 1.0
+    taut = np.zeros(0, np.int64)
+    corrections = MAX_CORRECTIONS
+    if hasattr(merit, "start_search"):
+        merit.start_search(problem, du)
+    while True:
+        trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
+                        l_p0=it.ev.l_p)
+        if trial.finite():
+            step = trial.x[free] - it.x[free]          # alpha du, unless projected
+            dec = merit.decrease(it, trial, step)
+            if merit.accepts(it, trial, step, dec, alpha):
+                return trial
+            if alpha == 1.0:
+                new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
+                if new_taut.size and corrections > 0:
+                    corrections -= 1
+                    taut = np.union1d(taut, new_taut)
+                    du1 = _capped(merit.direction(problem, it, stats, taut), cfg)
+                    if merit.name != "energy" or float(it.g @ du1) < 0:
+                        stats.corrections += 1
+                        logger.debug("full step rejected: %d slack members become "
+                                     "taut; recomputed with them taut", new_taut.size)
+                        du = du1
+                        if hasattr(merit, "start_search"):
+                            merit.start_search(problem, du)
+                        continue
+                if SOC and dec < 0:
+                    soc = _second_order_correction(problem, state, it, trial, alpha * du,
+                                                   taut, stats)
+                    if soc is not None:
+                        step2 = soc.x[free] - it.x[free]
+                        dec2 = merit.decrease(it, soc, step2)
+                        if merit.accepts(it, soc, step2, dec2, 1.0):
+                            logger.debug("full step rejected; accepted with its second-"
+                                         "order correction")
+                            return soc
+                if watchdog and WATCHDOG and dec < 0 and merit.near_miss(it, trial, dec):
+                    look = _watchdog(problem, state, it, trial, dec, merit, cfg, stats)
+                    if look is not None:
+                        return look
+            new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha),
+                       0.5 * alpha) if dec < 0 else 0.5 * alpha)
+        else:
+            new = 0.1 * alpha
+        stats.cuts += 1
+        logger.debug("%s search: step %.3g rejected (next %.3g)", merit.name, alpha, new)
+        alpha = new
+        if alpha < ALPHA_MIN:
+            raise Stalled()
+
+
+def _second_order_correction(problem, state, it, trial, du, taut, stats):
+    """The full step plus its second-order correction ``-K^-1 f2`` (one more
+    solve with the same factorization): ``f2`` are the forces of the members
+    the step lengthens at second order by turning them
+    (:meth:`Problem.second_order_forces`), the Maratos effect of a linear step
+    through a curved constraint (Fletcher's second-order correction)."""
+    f2 = problem.second_order_forces(it.ev, du, taut)
+    dc = problem.linear.resolve(-f2)
+    if dc is None:
+        return None
+    stats.second_order += 1
+    soc = iterate(problem, state, problem.add_free(trial.x, dc), stats,
+                  l_p0=trial.ev.l_p)
+    return soc if soc.finite() else None
+
+
+def _watchdog(problem, state, it, trial, dec, merit, cfg, stats):
+    """One Newton step of grace from a rejected full step.
+
+    A full Newton step can raise the merit although it is the right step: a
+    stiff member turned by it is lengthened at second order, and the next
+    Newton step, with the tangent of the turned member, removes that.  The
+    rejected ``trial`` is kept if one line-searched Newton step from it ends
+    with a sufficient decrease relative to ``it`` (a nonmonotone acceptance
+    over two steps; Chamberlain, Powell, Lemarechal and Pedersen 1982).
+    Returns that iterate or None (the caller cuts the step)."""
+    stats.watchdog += 1
+    try:
+        du2 = merit.direction(problem, trial, stats)
+        look = line_search(problem, state, trial, du2, merit, cfg, stats, watchdog=False)
+    except (SolveError, Stalled):
+        return None
+    if not merit.lower(it, look, dec):
+        return None
+    stats.iterations += 1                     # the step of grace is an iteration too
+    stats.residuals.append(trial.norm)
+    logger.debug("watchdog: the rejected full step is kept, the next step lowers the "
+                 "%s", merit.name)
+    return look

@@ -1,0 +1,98 @@
+"""What the Newton iteration of an increment works on: its settings, what it
+costs (:class:`Stats`), the iterate (:class:`Iterate`: a configuration with
+its residual and energies) and the convergence test (:func:`tolerance`)."""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .problem import EPS, Evaluation, Problem, State
+
+
+@dataclass
+class Settings:
+    """Newton settings of a solve (see :func:`skfem_peel.solve`)."""
+    tol: float = 1e-8
+    force_rtol: float = 1e-6
+    max_iter: int = 100
+    max_step: float = np.inf
+
+
+@dataclass
+class Stats:
+    """What one increment's solve cost."""
+    iterations: int = 0          # Newton corrections taken
+    factorizations: int = 0      # numeric factorizations (shifted ones included)
+    evaluations: int = 0         # return map + forces
+    cuts: int = 0                # line-search step reductions
+    shifts: int = 0              # tangent shifted (not positive definite / singular)
+    corrections: int = 0         # full steps recomputed with members taut again
+    watchdog: int = 0            # rejected full steps given a Newton step of grace
+    second_order: int = 0        # second-order corrections tried
+    local: int = 0               # member evaluations of local relaxations
+    restarts: int = 0            # paper: restarted from the consistent solution
+    cutbacks: int = 0            # increment halvings
+    residuals: list = field(default_factory=list)
+    events: list = field(default_factory=list)
+
+    _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
+               "corrections", "watchdog", "second_order", "local", "restarts", "cutbacks")
+
+    def add(self, other: "Stats") -> "Stats":
+        """This and ``other`` together (a new object)."""
+        out = Stats(**{k: getattr(self, k) + getattr(other, k) for k in self._COUNTS})
+        out.residuals = self.residuals + other.residuals
+        out.events = self.events + other.events
+        return out
+
+    def then(self, other: "Stats") -> "Stats":
+        """An attempt (``self``) followed by the solve that replaced it: the
+        costs add up, the residual history is the final solve's."""
+        out = self.add(other)
+        out.residuals = list(other.residuals)
+        return out
+
+
+@dataclass
+class Iterate:
+    """One configuration of the Newton iteration and what it is measured by."""
+    x: np.ndarray            # (3, nnodes) positions, fronts and prescribed DOFs placed
+    ev: Evaluation
+    g: np.ndarray            # energy gradient at the free DOFs (= internal force)
+    r: np.ndarray            # residual: g without the substrate's contact forces
+    norm: float              # ||r||_2
+    W: np.ndarray            # stored energy of every member
+    A: np.ndarray            # adhesion energy of every peeling strip
+    on: np.ndarray           # nodes resting on the substrate (into Problem.c_nodes)
+
+    def energy_change(self, other: "Iterate") -> float:
+        """``Phi(other) - Phi(self)``, summed member by member (the
+        differences are small where the totals are not)."""
+        return float(np.sum(other.W - self.W) + np.sum(other.A - self.A))
+
+    def noise(self) -> float:
+        """Round-off level of an energy difference."""
+        return 64 * EPS * float(np.sum(np.abs(self.W)) + np.sum(np.abs(self.A)))
+
+    def finite(self) -> bool:
+        return bool(np.isfinite(self.norm) and np.all(np.isfinite(self.W))
+                    and np.all(np.isfinite(self.ev.l_p)))
+
+
+def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
+            l_p0=None) -> Iterate:
+    """Evaluate ``x`` as an :class:`Iterate` (in place: nodes below the
+    substrate are put onto it with ``substrate="contact"``, fronts moved)."""
+    problem.project(x)
+    ev = problem.evaluate(x, state.l_p, state.detached, l_p0)
+    stats.evaluations += 1
+    g = problem.residual(ev)
+    on, gn = problem.contact_set(x, g)
+    r = problem.remove_contact_forces(g, on, gn)
+    W, A = problem.energy(ev)
+    return Iterate(x, ev, g, r, float(np.linalg.norm(r)), W, A, on)
+
+
+def tolerance(problem: Problem, it: Iterate, cfg: Settings) -> float:
+    """Convergence threshold of ``||R_free||`` at this iterate."""
+    target = min(cfg.tol, cfg.force_rtol * problem.force_scale(it.ev))
+    return max(target, problem.roundoff(it.x, it.ev))
