@@ -535,14 +535,15 @@ def _scaling_md(sc, figs, outdir):
     L.append("")
     L.append("Time per Newton iteration = solve time (the one-time `Problem` setup "
              "excluded, listed separately) / Newton iterations; it includes everything an "
-             "iteration costs: the line-search evaluations, the LM-damping retries, the "
-             "active-set restarts for slack members, QDLDL's GMRES and SuperLU fallbacks.  "
+             "iteration costs: the line-search evaluations, the corrections of rejected "
+             "steps, the local relaxation of junctions, QDLDL's GMRES and SuperLU "
+             "fallbacks.  "
              "The split: *kernel* = `member_state` + `tangent_blocks` + "
              "`peel_tangent_correction`; *assembly* = `internal_forces` + `Pattern.assemble` "
              "+ the gathers that lay the values out for a solver (`Tangent._gather`); "
              "*fact+solve* = `LinearSolver.solve` without those gathers; *return map* = "
-             "`return_map`; *other* = the rest (Newton loop, copies, residual norms, LM "
-             "shifts, bookkeeping).  Every scaling process runs with glibc's "
+             "`return_map`; *other* = the rest (Newton loop, copies, residual norms, "
+             "shifts, the relaxation, bookkeeping).  Every scaling process runs with glibc's "
              "`MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=2^36` (freed memory stays in the "
              "heap, so the large NumPy temporaries of an iteration do not page-fault anew "
              "each time); the largest onset size is also run with the defaults, side by "
@@ -697,7 +698,8 @@ second in the second session.  The tables above come from the commit named under
 7. *Small scenes*: `mechanism_nodes` no longer calls `np.unique` per increment;
    the other fixed costs remain.
 
-**Second session**
+**Second session** (its solver was replaced in the third; kept as the record of
+what was measured)
 
 * **Return map inside Newton** was the largest single cost once thousands of
   fronts move (10 of 23 s on the 22k-member path, 8.5 local iterations per call):
@@ -763,5 +765,11 @@ def write(res, outdir, dpi=90):
         for p in fig_speedup(res["speedup"], figdir, dpi):
             figs[p.stem] = p
     md = markdown(res, figs, outdir)
-    (outdir / "RESULTS.md").write_text(md)
-    return outdir / "RESULTS.md", figs
+    path = outdir / "RESULTS.md"
+    # keep the section solver_study.py owns (its results come from another run)
+    from solver_report import BEGIN, END
+    old = path.read_text() if path.exists() else ""
+    if BEGIN in old and END in old:
+        md = md.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    path.write_text(md)
+    return path, figs

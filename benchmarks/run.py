@@ -171,17 +171,9 @@ def observations(res):
                 its = [(r["members"], r["median_run"]["iterations"]) for r in p]
                 obs.append("Newton iterations for the 20-increment path grow with N: "
                            + ", ".join(f"{i} at N = {n:,}" for n, i in its)
-                           + ".  Two causes: within an increment the set of peeling "
-                           "fronts grows from iterate to iterate (thousands of leaves "
-                           "cross phi = 0 at slightly different loads; the tangent treats "
-                           "those that have not started as stiff, so each step starts the "
-                           "next ones: a slow pre-asymptotic phase before the quadratic "
-                           "one), and with tension_only='slack' the slack set, handled "
-                           "inside the law for 10 iterations and then by active-set "
-                           "restarts (`solver._solve_step`), still changes many times per "
-                           "increment at large N, with cut-backs where Newton fails.  This, "
-                           "more than the cost per iteration, is what stands between the "
-                           "code and the 'under a minute at 10^6' goal.")
+                           + ".  What limits the count and what was tried against it: "
+                           "docs/solver.md, 'Many fronts starting together'; the count "
+                           "side by side with the previous solver: section 4.")
     spd = res.get("speedup")
     if spd:
         for p in spd.get("profile", []):

@@ -17,6 +17,9 @@ BEGIN, END = "<!-- solver-study:begin -->", "<!-- solver-study:end -->"
 def _group(case):
     k = case["kind"]
     if k == "pin":
+        if case.get("known"):
+            return (f"the baseline's four failing pins (BC II random, seeds 26 36 85 86), "
+                    f"{case['formulation']}, {case['increments']} increments")
         return (f"random staple pins, BC {case['bc']}, {case['orientation']}, "
                 f"{case['formulation']}, {case['increments']} increments")
     if k == "tree":
@@ -111,12 +114,22 @@ def section(res):
                    f"{c['iterations']}{flag(c)} | {c['factorizations']} | {c['seconds']:.2f} | "
                    f"{b['iterations']}{flag(b)} | {b['factorizations']} | {b['seconds']:.2f} | "
                    f"{sp:.1f} |")
-    if res.get("large"):
-        r = res["large"]
-        out += ["", f"**1.4 M members**, the same 20-increment path, consistent, current "
-                f"solver: {r['status']}, {r['iterations']} Newton iterations, "
-                f"{r['factorizations']} factorizations, {r['seconds']:.0f} s "
-                f"({r.get('members', '')} members)."]
+    runs = res.get("large_runs", {})
+    if runs:
+        out += ["", "**Larger sizes**, the same 20-increment path, current solver only "
+                "(`benchmarks/solver_large.py`, one run each, glibc malloc settings of the "
+                "scaling study):", "",
+                "| members | formulation | status | Newton its | factorizations | time [s] | "
+                "its per increment | peak RSS [MB] |", "|---|---|---|---|---|---|---|---|"]
+        for key, r in sorted(runs.items()):
+            per = " ".join(str(i["iterations"]) for i in r.get("increments", []))
+            secs = r.get("seconds", sum(i["seconds"] for i in r.get("increments", [])))
+            its = r.get("iterations", sum(i["iterations"] for i in r.get("increments", [])))
+            fac = r.get("factorizations",
+                        sum(i["factorizations"] for i in r.get("increments", [])))
+            rss = r.get("rss_mb") or float("nan")
+            out.append(f"| {r['members']} | {r['formulation']} | {r['status']} | {its} | "
+                       f"{fac} | {secs:.0f} | {per} | {rss:.0f} |")
     out += ["", END]
     return "\n".join(out)
 

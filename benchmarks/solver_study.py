@@ -1,6 +1,6 @@
 """Study 4 (issue #10): robust increments, side by side with an earlier solver.
 
-    python benchmarks/solver_study.py                 # full: ~25 min on one core here
+    python benchmarks/solver_study.py                 # full: ~20 min on one core here
     python benchmarks/solver_study.py --quick         # smoke run (~2 min)
     python benchmarks/solver_study.py --baseline REF  # another baseline commit
 
@@ -23,7 +23,8 @@ Cases:
 * path: the 20-increment hierarchy path of the scaling study
   (``hierarchy(levels, branching=4, J=1/4^(levels+1), delta=2)``) at 341 ..
   87 381 members, both formulations: Newton iterations, factorizations, time.
-* large: the same path at 1.4 million members (current solver only).
+* larger sizes (350 k, 1.4 M members): ``solver_large.py``, current solver
+  only, kept in the same results file.
 
 Writes ``benchmarks/solver_results.json`` and the section "Robust increments"
 of ``benchmarks/RESULTS.md`` (between its markers).
@@ -195,6 +196,14 @@ def cases(quick):
                         out.append(dict(kind="pin", bc=bc, orientation=orientation,
                                         formulation=formulation, increments=increments,
                                         seed=seed))
+    # the four BC II pins (seeds 26, 36, 85, 86) that stopped the baseline's
+    # sweep example with "Newton did not converge"
+    for formulation in ("paper", "consistent"):
+        for increments in ((50,) if quick else (50, 100, 200)):
+            for seed in (26, 36, 85, 86):
+                out.append(dict(kind="pin", bc="II", orientation="random",
+                                formulation=formulation, increments=increments, seed=seed,
+                                known=True))
     for formulation in ("paper", "consistent"):
         for levels in ((7,) if quick else (7, 8)):
             out.append(dict(kind="tree", leaves="fixed", levels=levels, increments=5,
@@ -266,7 +275,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--baseline", default=BASELINE)
-    ap.add_argument("--no-large", action="store_true", help="skip the 1.4 M path")
+    ap.add_argument("--only", choices=("robustness", "path"),
+                    help="run one part; the other is kept from solver_results.json")
     ap.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.worker:
@@ -274,11 +284,17 @@ def main(argv=None):
         worker(checkout, json.loads(cs), out)
         return 0
     base = baseline_checkout(a.baseline)
+    out = HERE / ("quick" if a.quick else ".") / "solver_results.json"
     results = dict(baseline=a.baseline, current=_rev(), quick=a.quick, robustness={},
-                   path={}, large=None)
+                   path={})
+    old = json.loads(out.read_text()) if out.exists() else {}
+    results["large_runs"] = old.get("large_runs", {})     # solver_large.py's
+    if a.only:
+        keep = "path" if a.only == "robustness" else "robustness"
+        results[keep] = old.get(keep, {})
     try:
-        cs = cases(a.quick)
-        for name, checkout in (("current", ROOT), ("baseline", base)):
+        cs = cases(a.quick) if a.only != "path" else []
+        for name, checkout in (("current", ROOT), ("baseline", base)) if cs else ():
             t0 = time.perf_counter()
             rows = []
             for i in range(0, len(cs), 40):          # batches: a crash loses little
@@ -286,7 +302,7 @@ def main(argv=None):
             results["robustness"][name] = rows
             print(f"robustness, {name}: {sum(r['result']['correct'] for r in rows)} / "
                   f"{len(rows)} correct, {time.perf_counter() - t0:.0f} s", flush=True)
-        for c in path_cases(a.quick):
+        for c in (path_cases(a.quick) if a.only != "robustness" else []):
             key = f"{c['levels']}-{c['formulation']}"
             results["path"][key] = {}
             for name, checkout in (("current", ROOT), ("baseline", base)):
@@ -298,15 +314,9 @@ def main(argv=None):
                 r = results["path"][key][name]
                 print(f"path {key} {name}: {r['status']} {r['iterations']} its "
                       f"{r['factorizations']} fact {r['seconds']:.2f} s", flush=True)
-        if not a.quick and not a.no_large:
-            c = dict(kind="path", levels=9, formulation="consistent")
-            env_t = time.perf_counter()
-            results["large"] = run_in_process(ROOT, [c], timeout=7200)[0]["result"]
-            print(f"large: {results['large']}  ({time.perf_counter() - env_t:.0f} s)")
     finally:
         subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)],
                        capture_output=True)
-    out = HERE / ("quick" if a.quick else ".") / "solver_results.json"
     out.parent.mkdir(exist_ok=True)
     out.write_text(json.dumps(results, indent=1))
     from solver_report import write_section

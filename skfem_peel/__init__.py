@@ -3,7 +3,7 @@ on scikit-fem line meshes embedded in 3-D."""
 from .errors import SceneError, SolveError
 from .scene import Scene
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["Scene", "solve", "SceneError", "SolveError", "MeshLine3D", "load_scene",
            "build", "adhesion", "vtk", "scenefile", "history", "plot", "render", "sweep"]

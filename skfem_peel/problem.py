@@ -102,14 +102,14 @@ class Problem:
 
     def __init__(self, model, formulation: str = "paper", tension_only: str = "stop",
                  regularization: float = 1e-8, linear_solver: str = "auto",
-                 phi_fn=None, substrate: str = "stop"):
+                 substrate: str = "stop"):
         if tension_only not in ("stop", "slack"):
             raise ValueError("tension_only must be 'stop' or 'slack'")
         if substrate not in ("stop", "contact"):
             raise ValueError("substrate must be 'stop' or 'contact'")
         self.model = m = model
         self.formulation = formulation
-        self.phi_fn = criterion(formulation) if phi_fn is None else phi_fn
+        self.phi_fn = criterion(formulation)
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
         self.EA_p = self.EA[m.peel_elem]
