@@ -1,17 +1,21 @@
 """The ``skfem-peel`` command: ``run``, ``plot``, ``render`` and ``check``.
 
 Exit status: 0 success; 1 the run stopped before the end of the load path
-(every completed increment is on disk, the reason in ``status.json``) or a
-requested plot/render failed; 2 bad input (scene file, arguments, missing
+(every completed increment is on disk, the reason in ``status.json``), a
+requested plot/render failed or an internal error (a bug; one line, the
+traceback with ``SKFEM_PEEL_DEBUG=1``); 2 bad input (scene file, arguments, missing
 run files), with one message naming the file and the key or line; 130
 interrupted.
 """
 import argparse
+import os
 import re
 import shutil
 import sys
 import time
 from pathlib import Path
+
+from .errors import one_line
 
 EXIT_OK, EXIT_STOPPED, EXIT_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
@@ -96,6 +100,8 @@ def _load(path):
 def cmd_run(args):
     import numpy as np
 
+    from .errors import SceneError
+
     scene, settings = _load(args.scene)
     solver, output = dict(settings["solver"]), dict(settings["output"])
     if args.increments is not None:
@@ -104,10 +110,13 @@ def cmd_run(args):
         output["every"] = args.every
     if args.render is not None:
         output["render"] = args.render
+    if args.output is not None and not args.output.strip():
+        raise CLIError("-o/--output: empty directory name")
     out = Path(args.output) if args.output else Path("out") / Path(args.scene).stem
     if out.exists() and not out.is_dir():
         raise CLIError(f"{out}: exists and is not a directory")
     model = scene.compile()          # validated by load_scene: cannot fail here
+    _fits(model, solver)             # before anything is written
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -116,10 +125,10 @@ def cmd_run(args):
     from . import __version__, solve
     from .history import result_status, write_history, write_status
 
-    for p in _stale(out, output["prefix"]):
-        p.unlink()
     src = Path(args.scene)
-    shutil.copyfile(src, out / f"scene{src.suffix}")
+    copy = out / f"scene{src.suffix}"
+    if not (copy.exists() and copy.resolve() == src.resolve()):
+        shutil.copyfile(src, copy)
     base = dict(title=settings["title"], scene=str(src), output=str(out),
                 skfem_peel_version=__version__, solver=solver)
     write_status(out / "status.json", status="running", **base)
@@ -131,13 +140,25 @@ def cmd_run(args):
     except KeyboardInterrupt:
         progress.close()
         write_status(out / "status.json", status="interrupted",
-                     message="interrupted by the user; nothing was written",
+                     message="interrupted by the user; nothing new was written (files "
+                     "of an earlier run are left as they were)",
                      elapsed_seconds=time.perf_counter() - t0, **base)
         print("skfem-peel: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
+    except SceneError as exc:
+        write_status(out / "status.json", status="error", message=str(exc),
+                     elapsed_seconds=time.perf_counter() - t0, **base)
+        raise CLIError(str(exc)) from None
+    except Exception as exc:
+        write_status(out / "status.json", status="error",
+                     message=f"internal error: {type(exc).__name__}: {exc}",
+                     elapsed_seconds=time.perf_counter() - t0, **base)
+        raise
     finally:
         progress.close()
     elapsed = time.perf_counter() - t0
+    for p in _stale(out, output["prefix"]):   # only now: the new run replaces them
+        p.unlink()
 
     files = {"history": "history.csv", "scene_copy": f"scene{src.suffix}"}
     write_history(result, out / "history.csv")
@@ -218,21 +239,47 @@ def cmd_render(args):
     return EXIT_OK
 
 
+def _fits(model, solver):
+    """The run's memory estimate; a CLIError (exit 2) when it cannot fit."""
+    from .errors import SceneError
+    from .limits import require
+    from .solver import run_estimate
+
+    inc, store = solver.get("increments", 100), solver.get("store", "full")
+    est = run_estimate(model, inc, store)
+    try:
+        require(est, f"a run of {inc:,} increments (store={store!r})",
+                "use fewer increments" + (" or store='history'"
+                                          if store == "full" else ""))
+    except SceneError as exc:
+        raise CLIError(str(exc)) from None
+    return est
+
+
 def cmd_check(args):
     from .history import load_node
 
     scene, settings = _load(args.scene)
     m = scene.compile()
+    est = _fits(m, settings["solver"])
     print(f"{args.scene}: ok: {len(scene.nodes)} nodes, {len(scene.strips)} strips "
           f"({m.npeel} peeling), {m.nelems} elements, {m.presc_dofs.size} prescribed "
           f"components, load point {m.describe_node(load_node(m))}, "
-          f"{settings['solver']['increments']} increments")
+          f"{settings['solver']['increments']} increments; memory about "
+          f"{est.describe()}")
     return EXIT_OK
 
 
 # -- parser --------------------------------------------------------------------
 def _increments(text):
-    return [int(v) for v in text.replace(",", " ").split()]
+    try:
+        out = [int(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected increment numbers, "
+                                         "e.g. '0,10,-1'") from None
+    if not out:
+        raise argparse.ArgumentTypeError("expected at least one increment number")
+    return out
 
 
 def build_parser():
@@ -294,8 +341,16 @@ def main(argv=None):
     try:
         return args.func(args)
     except CLIError as exc:
-        print(f"skfem-peel: error: {exc}", file=sys.stderr)
+        print(f"skfem-peel: error: {one_line(exc)}", file=sys.stderr)
         return exc.code
+    except Exception as exc:
+        if os.environ.get("SKFEM_PEEL_DEBUG"):
+            raise
+        msg = one_line(" ".join(str(exc).split()))[:200]
+        print(f"skfem-peel: internal error: {type(exc).__name__}: {msg} (a bug: please "
+              "report it with the scene file; SKFEM_PEEL_DEBUG=1 shows the traceback)",
+              file=sys.stderr)
+        return EXIT_STOPPED
 
 
 if __name__ == "__main__":

@@ -6,7 +6,11 @@ it in the scene without reading a traceback.
 
 
 class SceneError(ValueError):
-    """A scene is malformed: raised before any solving starts."""
+    """A scene is malformed: raised before any solving starts.  The message is
+    always one line (line breaks of embedded values are folded)."""
+
+    def __init__(self, message="", *args):
+        super().__init__(one_line(message), *args)
 
 
 class SolveError(RuntimeError):
@@ -19,3 +23,35 @@ class SolveError(RuntimeError):
         super().__init__(message)
         if status is not None:
             self.status = status
+
+
+def one_line(message) -> str:
+    r"""``message`` as one printable line: line breaks folded into spaces,
+    other control characters escaped.
+
+    >>> one_line("a\nb\x1ec")
+    'a b\\x1ec'
+    """
+    text = str(message)
+    if text.isprintable():
+        return text
+    text = " ".join(text.split("\n"))
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
+def show(value, limit: int = 60) -> str:
+    """``repr`` of a value for a one-line message: NumPy scalars and arrays
+    as plain Python values (``0.5``, not ``np.float64(0.5)``), cut to
+    ``limit`` characters.
+
+    >>> import numpy as np
+    >>> show(np.float64(0.5)), show(np.arange(3)), show("x" * 100, 12)
+    ('0.5', '[0, 1, 2]', "'xxxxxx[...]")
+    """
+    if hasattr(value, "tolist") and type(value).__module__ == "numpy":
+        try:
+            value = value.tolist()
+        except Exception:          # pragma: no cover - exotic dtypes
+            pass
+    r = repr(value)
+    return r if len(r) <= limit else r[:limit - 5] + "[...]"

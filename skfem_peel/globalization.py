@@ -98,6 +98,36 @@ class Energy:
         return it.energy_change(trial) < -dec
 
 
+class Damped(Energy):
+    """The energy as merit with Levenberg-Marquardt steps: ``(K + mu D) du =
+    -r``, ``mu`` raised eightfold after a step the line search had to cut and
+    lowered fourfold after a full one.  Slower than Newton near a regular
+    minimum, but it does not throw junctions held only by geometric stiffness
+    (a nearly flat, quartic energy) into the walls of their members: the
+    fallback of :func:`skfem_peel.newton.minimize`."""
+    name = "energy"
+
+    def __init__(self, mu: float = 1e-4):
+        self.mu = mu
+
+    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
+        K, rhs = _model(problem, it, taut)
+        mu = self.mu
+        while True:
+            try:
+                du, pd = problem.linear.solve_spd(K.shifted(mu * problem.D), rhs)
+            except SolveError:
+                du, pd = None, False
+            stats.factorizations += 1
+            if du is not None and np.all(np.isfinite(du)) and (
+                    pd or (pd is None and rhs @ du > 0)):
+                return du
+            mu = _next_shift(mu, stats)
+
+    def after_step(self, cut: bool) -> None:
+        self.mu = min(self.mu * 8.0, 1e6) if cut else max(self.mu / 4.0, 1e-12)
+
+
 class Residual:
     """``1/2 ||R||^2`` as merit: Newton directions of the (possibly
     non-symmetric) tangent, whose slope along them is ``-||R||^2``."""

@@ -6,9 +6,12 @@ the VTK writer, the plots and the command line.
 """
 import csv
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
+
+logger = logging.getLogger(__name__)
 
 #: Trailing per-increment columns of ``history.csv`` after the node and strip ones.
 STAT_COLUMNS = ("n_peeling", "n_slack", "n_detached", "n_mechanism_nodes",
@@ -146,16 +149,31 @@ def read_history(path):
     path = Path(path)
     if path.is_dir():
         path = path / "history.csv"
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            text = f.read()
+        rows = list(csv.reader(text.splitlines()))
+    except (UnicodeDecodeError, csv.Error) as exc:
+        raise ValueError(f"{path}: not a history.csv ({exc})") from None
     if not rows:
         raise ValueError(f"{path}: empty file (no header)")
     names, body = rows[0], [r for r in rows[1:] if r]
-    try:
-        data = np.array(body, dtype=float).reshape(len(body), len(names))
-    except ValueError:
-        raise ValueError(f"{path}: rows do not match the {len(names)} header "
-                         "columns or hold non-numbers") from None
+
+    def numeric(r):
+        try:
+            return len(r) == len(names) and all(isinstance(float(v), float) for v in r)
+        except ValueError:
+            return False
+    if body and not text.endswith("\n") and not numeric(body[-1]):
+        # the last row was cut mid-line (a run killed while writing): drop it
+        logger.warning("%s: the last row is incomplete (cut mid-line); it is left out",
+                       path)
+        body = body[:-1]
+    bad = [i for i, r in enumerate(body) if not numeric(r)]
+    if bad:
+        raise ValueError(f"{path}: row {bad[0] + 2} does not match the {len(names)} "
+                         "header columns or holds non-numbers")
+    data = np.array(body, dtype=float).reshape(len(body), len(names))
     return {n: data[:, k] for k, n in enumerate(names)}
 
 

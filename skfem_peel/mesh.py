@@ -125,9 +125,9 @@ class MeshLine3D(MeshLine1):
     @classmethod
     def load(cls, filename, **kwargs):
         """Read the points and 'line' cells of any file meshio can read."""
-        import meshio
+        from .vtk import read_mesh
 
-        m = meshio.read(filename, **kwargs)
+        m = read_mesh(filename, **kwargs)
         lines = [c.data for c in m.cells if c.type == "line"]
         if not lines:
             raise ValueError(f"{filename}: no 'line' cells to build a MeshLine3D")

@@ -36,11 +36,12 @@ point resolves on stiff ones.
 Every decision is logged on the ``skfem_peel`` loggers (DEBUG).
 """
 import logging
+from dataclasses import replace
 
 import numpy as np
 
 from .errors import SolveError
-from .globalization import Energy, Natural, Residual, Stalled, line_search
+from .globalization import Damped, Energy, Natural, Residual, Stalled, line_search
 from .iterate import Settings, Stats, iterate, tolerance
 from .peel import blend, phi_consistent
 from .problem import Problem, State
@@ -59,6 +60,9 @@ PAPER_FIRST = "predictor"
 #: Merit of the paper's Newton iteration: "natural" (Deuflhard's natural
 #: monotonicity test) or "residual" (the residual norm).
 PAPER_MERIT = "natural"
+#: Iterations of the Levenberg-Marquardt fallback of the consistent Newton
+#: iteration, in multiples of ``max_iter`` (0: no fallback).
+DAMPED_ITER = 4
 
 
 # -- local relaxation ----------------------------------------------------------------
@@ -143,12 +147,13 @@ def newton(problem: Problem, state: State, tau: float, cfg: Settings, merit_name
 
 
 def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
-    merit = {"energy": Energy, "residual": Residual, "natural": Natural}[merit_name]()
+    merit = {"energy": Energy, "damped": Damped, "residual": Residual,
+             "natural": Natural}[merit_name]()
     it = _start(problem, state, tau, stats, merit, x0)
     stats.residuals.append(it.norm)
     if problem.pattern is None:                       # every junction prescribed
         return _converged_state(state, tau, it), it.ev, stats
-    if merit_name != "energy":
+    if merit.name != "energy":
         merit.r0 = max(it.norm, 1e-300)
     tol = tolerance(problem, it, cfg)
     while it.norm > tol:
@@ -161,8 +166,11 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
             raise SolveError(f"no progress in {patience} iterations (residual "
                              f"{it.norm:.3e})", status="diverged")
         du = merit.direction(problem, it, stats)
+        cuts = stats.cuts
         try:
             it = line_search(problem, state, it, du, merit, cfg, stats)
+            if hasattr(merit, "after_step"):
+                merit.after_step(stats.cuts > cuts)
         except Stalled:
             floor = problem.roundoff(it.x, it.ev)
             if it.norm <= 1e3 * floor:
@@ -185,8 +193,27 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
 
 def minimize(problem: Problem, state: State, tau: float, cfg: Settings, x0=None):
     """The consistent formulation: Newton on the reduced potential, the energy
-    as merit."""
-    return newton(problem, state, tau, cfg, "energy", x0)
+    as merit; if it does not converge, Levenberg-Marquardt steps on the same
+    energy (:class:`~skfem_peel.globalization.Damped`) with ``DAMPED_ITER``
+    times the iterations, from the same start."""
+    try:
+        return newton(problem, state, tau, cfg, "energy", x0)
+    except SolveError as exc:
+        if exc.status != "diverged" or not DAMPED_ITER:
+            raise
+        first = exc
+    logger.debug("energy Newton failed (%s): Levenberg-Marquardt steps", first)
+    try:
+        s, ev, st = newton(problem, state, tau,
+                           replace(cfg, max_iter=DAMPED_ITER * cfg.max_iter), "damped", x0)
+    except SolveError as exc:
+        err = SolveError(f"{first}; nor in {DAMPED_ITER * cfg.max_iter} Levenberg-"
+                         "Marquardt iterations", status=exc.status)
+        err.stats = first.stats.add(exc.stats)
+        raise err from None
+    st = first.stats.then(st)
+    st.restarts += 1
+    return s, ev, st
 
 
 def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tuple:

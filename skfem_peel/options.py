@@ -8,7 +8,7 @@ import numbers
 from dataclasses import dataclass
 from typing import Any, Optional, Tuple
 
-from .errors import SceneError
+from .errors import SceneError, show
 
 
 @dataclass(frozen=True)
@@ -78,24 +78,28 @@ def check(name: str, value: Any) -> Any:
         raise SceneError(f"{name} = None: expected {opt.describe()}")
     if opt.kind == "bool":
         if not isinstance(value, bool):
-            raise SceneError(f"{name} = {value!r}: expected true or false")
+            raise SceneError(f"{name} = {show(value)}: expected true or false")
         return value
     if opt.kind == "str":
         if not isinstance(value, str) or value not in opt.choices:
-            raise SceneError(f"{name} = {value!r}: expected {opt.describe()}")
+            raise SceneError(f"{name} = {show(value)}: expected {opt.describe()}")
         return value
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise SceneError(f"{name} = {value!r}: expected {opt.describe()}")
+        raise SceneError(f"{name} = {show(value)}: expected {opt.describe()}")
     if opt.kind == "int":
         if not isinstance(value, numbers.Integral):
-            raise SceneError(f"{name} = {value!r}: expected {opt.describe()}")
+            raise SceneError(f"{name} = {show(value)}: expected {opt.describe()}")
         value = int(value)
     else:
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            raise SceneError(f"{name} = {show(value)}: too large for a floating-point "
+                             "number") from None
         if value != value or value in (float("inf"), float("-inf")):
-            raise SceneError(f"{name} = {value!r}: expected a finite number")
+            raise SceneError(f"{name} = {show(value)}: expected a finite number")
     if opt.low is not None and (value < opt.low or (opt.low_open and value == opt.low)):
-        raise SceneError(f"{name} = {value!r}: expected {opt.describe()}")
+        raise SceneError(f"{name} = {show(value)}: expected {opt.describe()}")
     if opt.high is not None and value >= opt.high:
-        raise SceneError(f"{name} = {value!r}: expected {opt.describe()}")
+        raise SceneError(f"{name} = {show(value)}: expected {opt.describe()}")
     return value

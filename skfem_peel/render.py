@@ -15,12 +15,15 @@ from pathlib import Path
 
 import numpy as np
 
-from .vtk import KIND_ATTACHMENT, KIND_ELEMENT, KIND_FRONT, KIND_PEELED
+from .errors import show
+from .vtk import KIND_ATTACHMENT, KIND_ELEMENT, KIND_FRONT, KIND_PEELED, read_mesh
 
 LABELS = {"axial_force": "axial force N", "cauchy_stress": "Cauchy stress",
           "elastic_stretch": "elastic stretch", "peel_length": "peel length l_p",
           "state": "state", "strip_id": "strip id"}
 PEELED_RGB = (0.84, 0.08, 0.08)
+#: Allowed image sizes (pixels per side).
+MIN_SIZE, MAX_SIZE = 16, 8192
 
 
 def headless():
@@ -33,12 +36,24 @@ def headless():
 def read_series(pvd):
     """``[(increment, time, vtu path), ...]`` listed in a ``.pvd``."""
     pvd = Path(pvd)
-    root = ET.parse(pvd).getroot()
+    try:
+        root = ET.parse(pvd).getroot()
+    except FileNotFoundError:
+        raise FileNotFoundError(f"{pvd}: no such file") from None
+    except (ET.ParseError, OSError) as exc:
+        raise ValueError(f"{pvd}: not a readable .pvd series ({exc})") from None
     out = []
     for ds in root.iter("DataSet"):
-        f = pvd.parent / ds.attrib["file"]
-        m = re.search(r"(\d+)$", Path(ds.attrib["file"]).stem)
-        out.append((int(m.group(1)) if m else len(out), float(ds.attrib["timestep"]), f))
+        try:
+            f = pvd.parent / ds.attrib["file"]
+            t = float(ds.attrib["timestep"])
+        except (KeyError, ValueError) as exc:
+            raise ValueError(f"{pvd}: a DataSet entry without a valid file and timestep "
+                             f"({exc})") from None
+        m = re.search(r"(\d+)$", f.stem)
+        out.append((int(m.group(1)) if m else len(out), t, f))
+    if not out:
+        raise ValueError(f"{pvd}: the series lists no files")
     return out
 
 
@@ -68,6 +83,8 @@ def select(series, increments):
     the series; None: the last one)."""
     if increments is None:
         return [series[-1]]
+    if len(increments) == 0:
+        raise ValueError("no increments chosen")
     by_inc = {s[0]: s for s in series}
     out = []
     for k in increments:
@@ -90,9 +107,15 @@ def select(series, increments):
 
 
 def _frame(path):
-    import meshio
-
-    m = meshio.read(path)
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: listed in the series but missing")
+    try:
+        m = read_mesh(path, file_format="vtu")
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("mesh file", ".vtu file")) from None
+    if not any(c.type == "line" for c in m.cells) or "cell_kind" not in m.cell_data:
+        raise ValueError(f"{path}: not a skfem-peel .vtu file (no line cells with "
+                         "cell_kind)")
     lines = np.vstack([c.data for c in m.cells if c.type == "line"])
     verts = np.concatenate([c.data[:, 0] for c in m.cells if c.type == "vertex"]
                            or [np.zeros(0, int)])
@@ -118,6 +141,10 @@ def render_series(pvd, increments=None, out_dir=None, scalar="axial_force",
     paths (``<out_dir>/<series>_NNNN.png``, default ``out_dir`` = ``render/``
     next to the ``.pvd``)."""
     pvd = Path(pvd)
+    if (len(size) != 2 or any(isinstance(v, bool) or not isinstance(v, (int, np.integer))
+                              or not MIN_SIZE <= v <= MAX_SIZE for v in size)):
+        raise ValueError(f"size {show(tuple(size))}: expected two integers (width, "
+                         f"height) from {MIN_SIZE} to {MAX_SIZE} pixels")
     chosen = select(read_series(pvd), increments)
     out_dir = Path(out_dir) if out_dir is not None else pvd.parent / "render"
     frames = [_frame(f) for _, _, f in chosen]
@@ -127,7 +154,11 @@ def render_series(pvd, increments=None, out_dir=None, scalar="axial_force",
     headless()
     import pyvista as pv
 
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{out_dir}: cannot create the output directory "
+                         f"({exc.strerror or exc})") from None
     vals = np.concatenate([f["line_data"][scalar][f["line_data"]["cell_kind"] == KIND_ELEMENT]
                            for f in frames]).astype(float)
     vals = vals[np.isfinite(vals)]

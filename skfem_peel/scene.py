@@ -14,7 +14,8 @@ from typing import Optional
 
 import numpy as np
 
-from .errors import SceneError
+from . import limits
+from .errors import SceneError, show
 
 
 def _label(kind, i, names):
@@ -22,12 +23,16 @@ def _label(kind, i, names):
     return f"{kind} {i}" + (f" '{nm}'" if nm else "")
 
 
+#: Largest coordinate or displacement component (squares stay finite).
+COORD_MAX = 1e100
+
+
 def _vector(value, what, allow_none=False):
     """A finite 3-vector (NaN marks a free component), or a clear error."""
     try:
         items = list(value)
     except TypeError:
-        raise SceneError(f"{what}: expected 3 numbers, got {value!r}") from None
+        raise SceneError(f"{what}: expected 3 numbers, got {show(value)}") from None
     if len(items) != 3:
         raise SceneError(f"{what}: expected 3 components, got {len(items)}")
     out = np.full(3, np.nan)
@@ -37,9 +42,12 @@ def _vector(value, what, allow_none=False):
         try:
             out[i] = float(v)
         except (TypeError, ValueError):
-            raise SceneError(f"{what}: component {i} is not a number: {v!r}") from None
+            raise SceneError(f"{what}: component {i} is not a number: {show(v)}") from None
         if not np.isfinite(out[i]):
-            raise SceneError(f"{what}: component {i} is {v!r}; it must be finite")
+            raise SceneError(f"{what}: component {i} is {show(v)}; it must be finite")
+        if abs(out[i]) > COORD_MAX:
+            raise SceneError(f"{what}: component {i} is {out[i]:.3g}; coordinates and "
+                             f"displacements must be at most {COORD_MAX:g} in size")
     return out
 
 
@@ -57,6 +65,10 @@ def _vectors(value, n, what):
     if bad.size:
         raise SceneError(f"{what}: column {bad[0]} is {a[:, bad[0]].tolist()}; "
                          "it must be finite")
+    bad = np.nonzero(np.any(np.abs(a) > COORD_MAX, axis=0))[0]
+    if bad.size:
+        raise SceneError(f"{what}: column {bad[0]} is {a[:, bad[0]].tolist()}; "
+                         f"coordinates must be at most {COORD_MAX:g} in size")
     return a
 
 
@@ -65,7 +77,7 @@ def _scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
-        raise SceneError(f"{_label(kind, first, names)}: {what}: not a number: {value!r}") from None
+        raise SceneError(f"{_label(kind, first, names)}: {what}: not a number: {show(value)}") from None
     a = np.broadcast_to(a, (n,)).copy() if a.ndim == 0 or a.shape == (n,) else None
     if a is None:
         raise SceneError(f"{what}: expected a number or {n} numbers")
@@ -79,12 +91,35 @@ def _scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0
     return a
 
 
+#: Range of the force scales ``E A`` and ``J b`` (their squares stay finite).
+FORCE_RANGE = (1e-150, 1e150)
+#: Smallest elastic strain at peeling, ``J b / (E A)``, double precision resolves.
+MIN_PEEL_STRAIN = 1e-12
+#: Largest geometric tolerance of a scene (relative to its size): beyond it
+#: "on the substrate" and "zero length" would take in real geometry.
+MAX_TOL = 1e-3
+
+
+def _tolerance(tol):
+    """The scene's relative geometric tolerance, in ``(0, MAX_TOL]``."""
+    if isinstance(tol, bool):
+        raise SceneError(f"Scene tol = {tol!r}: expected a number")
+    try:
+        t = float(tol)
+    except (TypeError, ValueError, OverflowError):
+        raise SceneError(f"Scene tol = {show(tol)}: expected a number") from None
+    if not (0.0 < t <= MAX_TOL):
+        raise SceneError(f"Scene tol = {show(tol)}: expected a relative geometric "
+                         f"tolerance > 0 and <= {MAX_TOL:g} (default 1e-9)")
+    return t
+
+
 def _ints(value, n, what):
     a = np.asarray(value)
     if a.ndim == 0:
         a = np.full(n, a)
     if a.shape != (n,) or not (np.issubdtype(a.dtype, np.integer)):
-        raise SceneError(f"{what}: expected {n} integers, got {value!r}")
+        raise SceneError(f"{what}: expected {n} integers, got {show(value)}")
     return a.astype(np.int64)
 
 
@@ -237,7 +272,7 @@ class Scene:
         self._strips = []           # blocks: dict of column arrays
         self.strip_names = []
         self.prescribed = {}        # node -> (u with NaN for free comps, history)
-        self.tol = float(_scalars(tol, 1, "tol", kind="scene")[0])
+        self.tol = _tolerance(tol)
         self.set_substrate(substrate_point, substrate_normal)
         self._n_nodes = 0
         self._n_strips = 0
@@ -262,7 +297,11 @@ class Scene:
 
     def add_nodes(self, X, names=None):
         """Add many nodes at once: ``X`` is ``(3, n)``; returns their ids."""
-        X = np.asarray(X, dtype=float)
+        try:
+            X = np.asarray(X, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise SceneError(f"add_nodes: positions must be a (3, n) array of numbers, "
+                             f"got {show(X)}") from None
         if X.ndim != 2 or X.shape[0] != 3:
             raise SceneError(f"add_nodes: positions must be shaped (3, n), got {X.shape}")
         n = X.shape[1]
@@ -270,6 +309,11 @@ class Scene:
         if bad.size:
             i = self._n_nodes + bad[0]
             raise SceneError(f"node {i} position: {X[:, bad[0]].tolist()} must be finite")
+        bad = np.nonzero(np.any(np.abs(X) > COORD_MAX, axis=0))[0]
+        if bad.size:
+            i = self._n_nodes + bad[0]
+            raise SceneError(f"node {i} position: {X[:, bad[0]].tolist()}: coordinates "
+                             f"must be at most {COORD_MAX:g} in size")
         self._X.append(X.copy())
         self.node_names.extend([""] * n if names is None else [str(s) for s in names])
         ids = np.arange(self._n_nodes, self._n_nodes + n)
@@ -301,7 +345,7 @@ class Scene:
         nodes = np.asarray(nodes)
         if nodes.dtype == bool or not np.issubdtype(nodes.dtype, np.integer):
             raise SceneError(f"{what_of(0)}: node id must be an integer, got "
-                             f"{nodes.tolist()!r}")
+                             f"{show(nodes)}")
         bad = np.nonzero((nodes < 0) | (nodes >= self._n_nodes))[0]
         if bad.size:
             raise SceneError(f"{what_of(bad[0])}: unknown node id {nodes[bad[0]]} "
@@ -312,7 +356,7 @@ class Scene:
         seg = np.asarray(segments)
         if seg.dtype == bool or not np.issubdtype(seg.dtype, np.integer) or np.any(seg < 1):
             raise SceneError(f"{what_of(0)}: segments must be a positive integer, "
-                             f"got {segments!r}")
+                             f"got {show(segments)}")
         return np.broadcast_to(seg, (n,)).astype(np.int64)
 
     def _what(self, names):
@@ -490,9 +534,9 @@ class Scene:
         displacement at path parameter ``t`` is ``u * f(t)``; the default is a
         straight ramp from 0 at ``t = 0`` to ``u`` at ``t = 1``.
         """
-        what = f"prescribe(node {node})"
+        what = f"prescribe(node {show(node)})"
         if isinstance(node, (bool, np.bool_)) or not isinstance(node, (int, np.integer)):
-            raise SceneError(f"{what}: node id must be an integer, got {node!r}")
+            raise SceneError(f"{what}: node id must be an integer, got {show(node)}")
         node = int(self._check_nodes(np.array([node]), lambda i: what)[0])
         uu = _vector(u, f"{what}: u", allow_none=True)
         h = _history(history, what)
@@ -521,6 +565,39 @@ class Scene:
         if X.size == 0:
             return 1.0
         return max(1.0, float(np.max(np.abs(X - self.substrate_point[:, None]))))
+
+    def _check_scales(self, c, peel_strip, J_start):
+        """Refuse what double precision cannot compute: forces ``E A`` (and
+        ``J b``) beyond ``FORCE_RANGE`` (their squares would overflow), and
+        peeling strips so stiff that the elastic strain at which they peel,
+        ``J b / (E A)``, is below ``MIN_PEEL_STRAIN``."""
+        def what(i):
+            return _label("strip", int(i), self.strip_names)
+        lo, hi = FORCE_RANGE
+        with np.errstate(over="ignore", under="ignore"):
+            EA = c["E"] * c["A"]
+            Jb = J_start * c["b"][peel_strip]
+        bad = np.nonzero(~((EA >= lo) & (EA <= hi)))[0]
+        if bad.size:
+            i = bad[0]
+            raise SceneError(f"{what(i)}: E A = {EA[i]:.3g} is outside the range this "
+                             f"solver computes in ({lo:g} .. {hi:g}); rescale the units")
+        bad = np.nonzero((Jb > hi) | ((Jb > 0) & (Jb < lo)))[0]
+        if bad.size:
+            i = bad[0]
+            raise SceneError(f"{what(peel_strip[i])}: J b = {Jb[i]:.3g} is outside the "
+                             f"range this solver computes in ({lo:g} .. {hi:g}); "
+                             "rescale the units")
+        with np.errstate(over="ignore", under="ignore", divide="ignore"):
+            strain = Jb / EA[peel_strip]
+        bad = np.nonzero((Jb > 0) & (strain < MIN_PEEL_STRAIN))[0]
+        if bad.size:
+            i = bad[0]
+            raise SceneError(f"{what(peel_strip[i])}: J b / (E A) = {strain[i]:.3g}: the "
+                             "elastic strain at which it peels is below what double "
+                             f"precision resolves (>= {MIN_PEEL_STRAIN:g}); the strip is "
+                             "inextensible for the solver: use a smaller E A or a "
+                             "larger J b")
 
     # -- compile ------------------------------------------------------------
     def compile(self):
@@ -558,6 +635,9 @@ class Scene:
         k = c["segments"]
         # elements: strip i has k_i segments, its interior nodes numbered in order
         nel = int(k.sum())
+        limits.require(limits.compile_estimate(nel, nu + npeel + nel - ns),
+                       f"the scene ({nel:,} elements in {ns:,} strips)",
+                       "use fewer segments")
         elem_strip = np.repeat(np.arange(ns), k)
         first = np.concatenate(([0], np.cumsum(k)[:-1]))
         elem_segment = np.arange(nel) - first[elem_strip]
@@ -572,7 +652,7 @@ class Scene:
         int_j = np.arange(int(n_int.sum())) - (int_first[int_strip] - nu - npeel) + 1
         frac = int_j / k[int_strip]
         X_int = Xa[:, int_strip] + (Xb - Xa)[:, int_strip] * frac
-        X = np.hstack((X_user, c["front"][:, peel_strip], X_int))
+        X = np.ascontiguousarray(np.hstack((X_user, c["front"][:, peel_strip], X_int)))
         t = np.vstack((t0, t1)).astype(np.int64)
         L = np.sqrt(np.sum((Xb - Xa) ** 2, axis=0))
         l0 = (L / k)[elem_strip]
@@ -603,6 +683,7 @@ class Scene:
         J_start = np.array([j.value_and_slope(np.zeros(1))[0][0] if hasattr(j, "J")
                             else j for j in Jcol], dtype=float) if Jcol.dtype == object \
             else Jcol.astype(float)
+        self._check_scales(c, peel_strip, J_start)
         last = first + k - 1
         model = Model(
             scene=self, mesh=mesh, X=X, t=t, l0=l0,

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SceneError
+from .errors import SceneError, show
 from .options import OPTIONS, check
 
 if sys.version_info >= (3, 11):
@@ -42,6 +42,11 @@ OUTPUT_KEYS = {"vtk": ("bool", True), "prefix": ("str", "peel"),
                "every": ("int>0", 1), "plot": ("bool", True),
                "render": ("intlist", []), "render_scalar": ("str", "axial_force")}
 FREE = "free"
+#: Largest scene file read (bytes): larger networks are built in Python.
+MAX_FILE_BYTES = 64 * 2**20
+#: Largest ``segments`` of one strip (the memory estimate of the whole scene
+#: is checked as well, see :mod:`skfem_peel.limits`).
+MAX_SEGMENTS = 10**8
 
 
 class SceneFileError(SceneError):
@@ -54,8 +59,13 @@ class SceneFileError(SceneError):
 
 
 # -- locating keys in TOML text ------------------------------------------------
-_HEADER = re.compile(r'^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$')
-_KEY = re.compile(r'^\s*("[^"]*"|\'[^\']*\'|[A-Za-z0-9_.\-"\' ]+?)\s*=')
+# Linear-time patterns (no two adjacent repeats that can match the same
+# characters), applied to lines with their leading blanks stripped: a locator
+# that backtracks would make a long line a hang.
+_PART = r'(?:"[^"]*"|\'[^\']*\'|[A-Za-z0-9_\-]+)'
+_KEY = re.compile(rf'({_PART}(?:[ \t]*\.[ \t]*{_PART})*)[ \t]*=')
+_HEADER = re.compile(r'(\[\[?)([^\[\]]*)\]')
+_STRING = re.compile(r'"(?:\\.|[^"\\])*"|\'[^\']*\'')
 
 
 def _split_key(s):
@@ -65,28 +75,34 @@ def _split_key(s):
 
 def _depth(s):
     """Net bracket depth of a TOML value fragment (strings and comments skipped)."""
-    s = re.sub(r'"(\\.|[^"\\])*"|\'[^\']*\'', "", s)
+    s = _STRING.sub("", s)
     s = s.split("#", 1)[0]
     return s.count("[") + s.count("{") - s.count("]") - s.count("}")
 
 
-def toml_lines(text):
-    """Map key paths (tuples, array-of-table entries as ints) to line numbers
-    (best effort: enough to point at the offending line)."""
+def toml_lines(text: str) -> dict:
+    r"""Map key paths (tuples, array-of-table entries as ints) to line numbers
+    (best effort: enough to point at the offending line), in time linear in
+    the length of ``text``.
+
+    >>> toml_lines('title = "x"\n[[strip]]\nE = 1\n[[strip]]\nE = 2\n')
+    {('title',): 1, ('strip', 0): 2, ('strip', 0, 'E'): 3, ('strip', 1): 4, ('strip', 1, 'E'): 5}
+    """
     lines, table, counts = {}, (), {}
     depth = 0                                 # inside a multi-line array
     for no, raw in enumerate(text.splitlines(), start=1):
         if depth > 0:
             depth += _depth(raw)
             continue
-        k = _KEY.match(raw)
+        line = raw.lstrip()
+        k = _KEY.match(line)
         if k:
             lines.setdefault(table + _split_key(k.group(1)), no)
-            depth = max(0, _depth(raw[k.end():]))
+            depth = max(0, _depth(line[k.end():]))
             continue
-        h = _HEADER.match(raw)
+        h = _HEADER.match(line)
         if h:
-            name = _split_key(h.group(2))
+            name = _split_key(h.group(2).strip())
             if h.group(1) == "[[":
                 idx = counts.get(name, 0)
                 counts[name] = idx + 1
@@ -144,22 +160,27 @@ class _Loader:
 
     def number(self, v, key):
         if isinstance(v, bool) or not isinstance(v, (int, float)):
-            self.fail(key, f"expected a number, got {_typename(v)} {v!r}")
-        return float(v)
+            self.fail(key, f"expected a number, got {_typename(v)} {show(v)}")
+        try:
+            return float(v)
+        except OverflowError:                  # a JSON integer beyond 1.8e308
+            self.fail(key, f"{show(v)} is too large for a floating-point number")
 
-    def integer(self, v, key, minimum):
+    def integer(self, v, key, minimum, maximum=None):
         if isinstance(v, bool) or not isinstance(v, int) or v < minimum:
-            self.fail(key, f"expected an integer >= {minimum}, got {v!r}")
+            self.fail(key, f"expected an integer >= {minimum}, got {show(v)}")
+        if maximum is not None and v > maximum:
+            self.fail(key, f"{show(v)} is more than the limit {maximum:,}")
         return v
 
     def string(self, v, key):
         if not isinstance(v, str):
-            self.fail(key, f"expected a string, got {_typename(v)} {v!r}")
+            self.fail(key, f"expected a string, got {_typename(v)} {show(v)}")
         return v
 
     def vector(self, v, key, free=False):
         if not isinstance(v, list):
-            self.fail(key, f"expected a list of 3 numbers, got {_typename(v)} {v!r}")
+            self.fail(key, f"expected a list of 3 numbers, got {_typename(v)} {show(v)}")
         if len(v) != 3:
             self.fail(key, f"expected 3 numbers [x, y, z], got {len(v)}")
         out = []
@@ -167,17 +188,18 @@ class _Loader:
             if free and (c is None or c == FREE):
                 out.append(None)
             elif isinstance(c, bool) or not isinstance(c, (int, float)):
-                self.fail(key, f"component {i} is {c!r}: expected a number"
+                self.fail(key, f"component {i} is {show(c)}: expected a number"
                           + (f" or \"{FREE}\"" if free else ""))
-            elif not np.isfinite(c):
-                self.fail(key, f"component {i} is {c!r}: it must be finite")
             else:
-                out.append(float(c))
+                c = self.number(c, key)
+                if not np.isfinite(c):
+                    self.fail(key, f"component {i} is {c!r}: it must be finite")
+                out.append(c)
         return out
 
     def node(self, v, key):
         if not isinstance(v, str):
-            self.fail(key, f"expected a node name (a string), got {_typename(v)} {v!r}")
+            self.fail(key, f"expected a node name (a string), got {_typename(v)} {show(v)}")
         if v not in self.node_ids:
             near = difflib.get_close_matches(v, list(self.node_ids), n=1)
             self.fail(key, f"unknown node name '{v}'" + (
@@ -285,7 +307,8 @@ class _Loader:
         self.keys(s, STRIP_KEYS if kind == "strip" else PEELING_KEYS, key)
         e = dict(key=key, name=self.string(s["name"], key + ("name",))
                  if "name" in s else None,
-                 segments=self.integer(s.get("segments", 1), key + ("segments",), 1))
+                 segments=self.integer(s.get("segments", 1), key + ("segments",), 1,
+                                       MAX_SEGMENTS))
         e.update(self.material(s, key, ("E", "A") if kind == "strip"
                                else ("E", "A", "b", "J")))
         ends = ("from", "to") if kind == "strip" else ("node", "front", "n_p")
@@ -402,7 +425,7 @@ class _Loader:
     def typed(self, v, kind, key):
         if kind == "bool":
             if not isinstance(v, bool):
-                self.fail(key, f"expected true or false, got {v!r}")
+                self.fail(key, f"expected true or false, got {show(v)}")
             return v
         if kind == "str":
             return self.string(v, key)
@@ -411,7 +434,7 @@ class _Loader:
         if kind == "intlist":
             if not isinstance(v, list) or any(
                     isinstance(i, bool) or not isinstance(i, int) for i in v):
-                self.fail(key, f"expected a list of increment numbers, got {v!r}")
+                self.fail(key, f"expected a list of increment numbers, got {show(v)}")
             return v
         x = self.number(v, key)
         if not (x > 0 or (kind == "float>=0" and x == 0)) or x != x or x == float("inf"):
@@ -451,6 +474,11 @@ def parse(path):
     """Read and parse a scene file; returns ``(data, text, is_toml)``."""
     path = Path(path)
     try:
+        size = path.stat().st_size
+        if size > MAX_FILE_BYTES:
+            raise SceneFileError(path, f"the file is {size / 2**20:,.0f} MiB; scene files "
+                                 f"are limited to {MAX_FILE_BYTES / 2**20:,.0f} MiB "
+                                 "(build larger networks in Python)")
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise SceneFileError(path, "no such file") from None
@@ -463,12 +491,16 @@ def parse(path):
         except json.JSONDecodeError as exc:
             raise SceneFileError(path, f"invalid JSON: {exc.msg} (column {exc.colno})",
                                  line=exc.lineno) from None
+        except RecursionError:
+            raise SceneFileError(path, "invalid JSON: nested too deeply") from None
         except ValueError as exc:
             raise SceneFileError(path, f"invalid JSON: {exc}") from None
     if suffix not in (".toml", ""):
         raise SceneFileError(path, f"unknown scene file type '{suffix}': use .toml or .json")
     try:
         return tomllib.loads(text), text, True
+    except RecursionError:
+        raise SceneFileError(path, "invalid TOML: nested too deeply") from None
     except tomllib.TOMLDecodeError as exc:
         msg = str(exc)
         m = re.search(r"\(at line (\d+), column (\d+)\)", msg)

@@ -16,7 +16,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .errors import SceneError
+from . import limits
+from .errors import SceneError, show
 from .iterate import Settings, Stats
 from .options import OPTIONS, check
 from .problem import Problem, State
@@ -108,8 +109,12 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
                 force_rtol=force_rtol, substrate=substrate)
     a = {k: check(k, v) for k, v in args.items()}
     if callback is not None and not callable(callback):
-        raise SceneError(f"callback = {callback!r}: expected a callable or None")
+        raise SceneError(f"callback = {show(callback)}: expected a callable or None")
     model = scene.compile() if hasattr(scene, "compile") else scene
+    limits.require(run_estimate(model, a["increments"], a["store"]),
+                   f"a run of {a['increments']:,} increments (store={a['store']!r})",
+                   "use fewer increments" + (" or store='history'"
+                                             if a["store"] == "full" else ""))
     problem = Problem(model, a["formulation"], a["tension_only"], a["regularization"],
                       a["linear_solver"], substrate=a["substrate"])
     cfg = Settings(a["tol"], a["force_rtol"], a["max_iter"],
@@ -125,3 +130,10 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
     result.rejected_iterations = 0     # their Newton iterations (not in newton_iterations)
     return run(problem, result, state, ev0, cfg, a["increments"], a["rtol"],
                a["max_cutbacks"], callback)
+
+
+def run_estimate(model, increments: int, store: str = "full") -> "limits.Estimate":
+    """Memory a solve of ``model`` over ``increments`` increments needs
+    (:func:`skfem_peel.limits.run_estimate`)."""
+    return limits.run_estimate(model.nelems, model.nnodes, model.npeel,
+                               len(model.presc_dofs), increments, store)

@@ -207,3 +207,24 @@ def write_vtk(result, path_prefix, increments=None):
                    {k: v[j] for k, v in arr["field_data"].items()})
         files.append(name)
     return write_pvd(prefix.parent / f"{prefix.name}.pvd", files, result.t[arr["rows"]])
+
+
+def read_mesh(path, **kwargs):
+    """``meshio.read(path)`` with its failures as one ``ValueError`` naming
+    the file (meshio prints and calls ``sys.exit(1)`` when no reader
+    succeeds)."""
+    import contextlib
+    import io
+
+    import meshio
+
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with contextlib.redirect_stdout(io.StringIO()), \
+                contextlib.redirect_stderr(io.StringIO()):
+            return meshio.read(path, **kwargs)
+    except (Exception, SystemExit) as exc:      # ReadError, XML, zlib, sys.exit(1)
+        what = f"{type(exc).__name__}: {str(exc)[:100]}" if not isinstance(
+            exc, SystemExit) else "no meshio reader could read it"
+        raise ValueError(f"{path}: not a readable mesh file ({what})") from None

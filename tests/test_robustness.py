@@ -7,11 +7,14 @@ soft scenes, and the rigid substrate.  A completed run has no NaN, no free
 node below the substrate and equilibrium at its free DOFs to the tolerance
 the solver reports.
 """
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import skfem_peel as sp
 from skfem_peel.build import double_peel, hierarchy, stalk, staple_pin
+from skfem_peel.history import nodal_forces
 
 
 def _clean(res, scene_model=None):
@@ -156,3 +159,29 @@ def test_node_pulled_through_the_substrate_stops_or_rests_on_it():
         assert res.status == "substrate", res.message
         assert "node 0 'apex' is prescribed below the rigid substrate" in res.message
         assert res.positions[:, 2, info["apex"]].min() >= 0
+
+
+@pytest.mark.parametrize("name", ["fuzz_near_mechanism.json", "fuzz_detachment.toml"])
+def test_fuzzer_scenes_that_plain_newton_cannot_solve(name, monkeypatch):
+    """Two random networks the fuzzing suite found (consistent formulation,
+    segmented strips that go slack, a junction whose strips nearly lie in one
+    plane, a detachment): the energy Newton iteration does not converge even
+    with 8 cut-backs; its Levenberg-Marquardt fallback completes them, with
+    every junction in equilibrium."""
+    from skfem_peel import newton
+    path = Path(__file__).parent / "data" / name
+    scene, settings = sp.load_scene(path)
+    solver = dict(settings["solver"])
+    monkeypatch.setattr(newton, "DAMPED_ITER", 0)
+    assert sp.solve(scene, **solver).status == "diverged"
+    monkeypatch.setattr(newton, "DAMPED_ITER", 4)
+    res = sp.solve(scene, **solver)
+    assert res.ok, res.message
+    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
+    # equilibrium of every free node, assembled anew from the stored forces
+    m = res.model
+    F = nodal_forces(m, res.positions[-1:], res.axial_force[-1:])[0]
+    free = np.isin(m.dof, m.free_dofs).all(axis=0)
+    free[res.contact_nodes[-1]] = False
+    scale = float(np.abs(res.axial_force[-1]).max())
+    assert free.sum() > 0 and np.abs(F[:, free]).max() <= 1e-6 * scale + 1e-8

@@ -61,9 +61,12 @@ def test_few_increments_staple_pin(n, bc):
     assert np.linalg.norm(F - Ff) < 0.05 * np.linalg.norm(Ff)
 
 
-def test_cutbacks_are_automatic_and_reported():
-    """Newton limited to 6 iterations cannot take the whole path in one step:
-    the increment is cut back, the cuts are counted, the run finishes."""
+def test_cutbacks_are_automatic_and_reported(monkeypatch):
+    """Newton limited to 6 iterations (and no Levenberg-Marquardt fallback)
+    cannot take the whole path in one step: the increment is cut back, the
+    cuts are counted, the run finishes."""
+    from skfem_peel import newton
+    monkeypatch.setattr(newton, "DAMPED_ITER", 0)
     scene, info = staple_pin(contrast=10.0, bc="II")
     res = sp.solve(scene, increments=1, max_iter=6)
     assert res.ok and res.cutbacks[1] > 0
