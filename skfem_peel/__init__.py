@@ -6,7 +6,7 @@ from .scene import Scene
 __version__ = "0.2.0"
 
 __all__ = ["Scene", "solve", "SceneError", "SolveError", "MeshLine3D", "load_scene",
-           "build", "adhesion", "vtk", "scenefile", "history", "plot", "render", "sweep"]
+           "load_result", "build", "adhesion", "vtk", "scenefile", "history", "plot", "render", "sweep"]
 
 
 def __getattr__(name):
@@ -24,4 +24,7 @@ def __getattr__(name):
     if name == "load_scene":
         from .scenefile import load_scene
         return load_scene
+    if name == "load_result":
+        from .resultfile import load_result
+        return load_result
     raise AttributeError(f"module 'skfem_peel' has no attribute {name!r}")

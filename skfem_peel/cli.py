@@ -9,10 +9,7 @@ interrupted.
 """
 import argparse
 import os
-import re
-import shutil
 import sys
-import time
 from pathlib import Path
 
 from .errors import one_line
@@ -52,7 +49,9 @@ class Progress:
         except ImportError:
             print("skfem-peel: install tqdm for a progress bar", file=sys.stderr)
             return
-        self.bar = tqdm(total=total, unit="inc", desc="solving", file=sys.stderr,
+        self.bar = tqdm(total=total, unit="‰ of t" if adaptive else "inc",
+                        desc="solving (load path, per mille)" if adaptive else
+                        "solving (increments)", file=sys.stderr,
                         dynamic_ncols=True, leave=True)
 
     def __call__(self, increment, state, evaluation, stats):
@@ -62,8 +61,9 @@ class Progress:
 
         R = float(np.linalg.norm(evaluation.R[:, self.node]))
         k = int(np.count_nonzero(evaluation.active))
-        self.bar.set_postfix_str(f"|R|={R:.4g}, peeling {k}/{self.npeel}, "
-                                 f"newton {stats.iterations}", refresh=False)
+        self.bar.set_postfix_str(f"load-point reaction {R:.4g}, fronts peeling "
+                                 f"{k}/{self.npeel}, Newton iterations {stats.iterations}",
+                                 refresh=False)
         if self.adaptive:                # adaptive increments: progress in t
             self.bar.update(round(1000 * state.t / self.t_end) - self.bar.n)
         else:
@@ -75,18 +75,6 @@ class Progress:
 
 
 # -- run -----------------------------------------------------------------------
-def _stale(out, prefix):
-    """Files of an earlier run in ``out`` that this run rewrites."""
-    names = {"history.csv", "status.json", "force-displacement.png",
-             "peel-lengths.png", f"{prefix}.pvd"}
-    series = re.compile(rf"{re.escape(prefix)}_\d+\.(vtu|png)")
-    found = [p for p in out.iterdir() if p.is_file() and
-             (p.name in names or series.fullmatch(p.name))]
-    if (out / "render").is_dir():
-        found += [p for p in (out / "render").iterdir() if series.fullmatch(p.name)]
-    return found
-
-
 def _load(path):
     """Scene and settings of a scene file; a bad file is a CLIError (exit 2)."""
     from .scenefile import SceneFileError, load_scene
@@ -97,8 +85,12 @@ def _load(path):
         raise CLIError(str(exc)) from None
 
 
+class Terminated(Exception):
+    """SIGTERM during a run (handled like Ctrl-C)."""
+
+
 def cmd_run(args):
-    import numpy as np
+    import signal
 
     from .errors import SceneError
 
@@ -117,75 +109,67 @@ def cmd_run(args):
         raise CLIError(f"{out}: exists and is not a directory")
     model = scene.compile()          # validated by load_scene: cannot fail here
     _fits(model, solver)             # before anything is written
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise CLIError(f"{out}: cannot create the output directory: {exc}") from None
+    src = Path(args.scene)
+    text = src.read_text(encoding="utf-8")   # before an earlier run moves aside
 
     from . import __version__, solve
-    from .history import result_status, write_history, write_status
+    from .provenance import provenance
+    from .stream import RunDirectory, series_width
 
-    src = Path(args.scene)
-    copy = out / f"scene{src.suffix}"
-    if not (copy.exists() and copy.resolve() == src.resolve()):
-        shutil.copyfile(src, copy)
     base = dict(title=settings["title"], scene=str(src), output=str(out),
-                skfem_peel_version=__version__, solver=solver)
-    write_status(out / "status.json", status="running", **base)
-    t0 = time.perf_counter()
+                skfem_peel_version=__version__, solver=solver,
+                provenance=provenance(solver))
+    writer = RunDirectory(out, output["prefix"], output["every"], output["vtk"],
+                          width=series_width(solver.get("increments")), status=base)
+    try:
+        writer.start(text, src.suffix if src.suffix in (".toml", ".json") else ".toml")
+    except OSError as exc:
+        raise CLIError(f"{out}: cannot write the output directory: {exc}") from None
     progress = Progress(model, solver["increments"], args.quiet,
                         adaptive=solver.get("rtol") is not None)
+
+    def terminate(signum, frame):
+        raise Terminated()
+    old_term = signal.signal(signal.SIGTERM, terminate)
     try:
-        result = solve(model, callback=progress, **solver)
-    except KeyboardInterrupt:
+        result = solve(model, callback=progress, on_row=writer, **solver)
+    except (KeyboardInterrupt, Terminated) as exc:
         progress.close()
-        write_status(out / "status.json", status="interrupted",
-                     message="interrupted by the user; nothing new was written (files "
-                     "of an earlier run are left as they were)",
-                     elapsed_seconds=time.perf_counter() - t0, **base)
-        print("skfem-peel: interrupted", file=sys.stderr)
+        how = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else \
+            "terminated (SIGTERM)"
+        writer.abort("interrupted", how)
+        print(f"skfem-peel: {how}; increments 0..{max(writer.rows_written - 1, 0)} are "
+              f"in {out}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except SceneError as exc:
-        write_status(out / "status.json", status="error", message=str(exc),
-                     elapsed_seconds=time.perf_counter() - t0, **base)
+        writer.abort("error", str(exc))
         raise CLIError(str(exc)) from None
     except Exception as exc:
-        write_status(out / "status.json", status="error",
-                     message=f"internal error: {type(exc).__name__}: {exc}",
-                     elapsed_seconds=time.perf_counter() - t0, **base)
+        writer.abort("error", f"internal error: {type(exc).__name__}: {exc}")
         raise
     finally:
         progress.close()
-    elapsed = time.perf_counter() - t0
-    for p in _stale(out, output["prefix"]):   # only now: the new run replaces them
-        p.unlink()
+        signal.signal(signal.SIGTERM, old_term)
 
-    files = {"history": "history.csv", "scene_copy": f"scene{src.suffix}"}
-    write_history(result, out / "history.csv")
-    if output["vtk"]:
-        n = result.n_increments
-        rows = np.union1d(np.arange(0, n + 1, output["every"]), [n])
-        from .vtk import write_vtk
-        files["series"] = write_vtk(result, out / output["prefix"], rows).name
+    status = writer.finish(result)
     code = EXIT_OK if result.ok else EXIT_STOPPED
     problems = []
     if output["plot"]:
         try:
             from .plot import plot_history
-            files["plots"] = [p.name for p in plot_history(out / "history.csv")]
+            status["files"]["plots"] = [p.name for p in plot_history(out / "history.csv")]
         except ImportError as exc:
             problems.append(f"no plots: {exc} (install skfem-peel[plot])")
-    status = dict(base, **result_status(result), elapsed_seconds=elapsed, files=files)
-    write_status(out / "status.json", **status)
     if output["render"] and output["vtk"]:
         try:
             from .render import render_series
-            pngs = render_series(out / files["series"], output["render"],
+            pngs = render_series(out / status["files"]["series"], output["render"],
                                  out / "render", output["render_scalar"])
             status["files"]["render"] = [str(p.relative_to(out)) for p in pngs]
-            write_status(out / "status.json", **status)
         except (ImportError, ValueError, RuntimeError) as exc:
             problems.append(f"no render: {exc}")
+    from .history import write_status
+    write_status(out / "status.json", **dict(base, **status))
     for p in problems:
         print(f"skfem-peel: {p}", file=sys.stderr)
         code = max(code, EXIT_STOPPED)
@@ -193,8 +177,8 @@ def cmd_run(args):
         print(f"skfem-peel: run stopped ({result.status}): {result.message}; "
               f"increments 0..{result.n_increments} are in {out}", file=sys.stderr)
     else:
-        _say(args, f"completed {result.n_increments} increments in {elapsed:.2f} s; "
-                   f"results in {out}")
+        _say(args, f"completed {result.n_increments} increments in "
+                   f"{status['elapsed_seconds']:.2f} s; results in {out}")
     return code
 
 
@@ -206,16 +190,39 @@ def _run_dir(path):
     return d
 
 
+def _from_result(path):
+    """A ``result.npz`` (or a run directory holding only one) as a Result."""
+    from .errors import SceneError
+    from .resultfile import load_result
+
+    try:
+        return load_result(path)
+    except SceneError as exc:
+        raise CLIError(str(exc)) from None
+
+
 def cmd_plot(args):
-    d = _run_dir(args.dir)
-    if not (d / "history.csv").is_file():
-        raise CLIError(f"{d}: no history.csv (run 'skfem-peel run' first)")
+    import tempfile
+
+    d = Path(args.dir)
+    npz = d if d.suffix == ".npz" else d / "result.npz"
+    if d.suffix != ".npz":
+        d = _run_dir(d)
+        if not (d / "history.csv").is_file() and not npz.is_file():
+            raise CLIError(f"{d}: no history.csv (run 'skfem-peel run' first)")
     try:
         from .plot import plot_history
     except ImportError as exc:
         raise CLIError(f"plotting needs matplotlib: {exc}", EXIT_STOPPED) from None
     try:
-        paths = plot_history(d)
+        if d.suffix == ".npz" or not (d / "history.csv").is_file():
+            from .history import write_history
+            result = _from_result(npz)
+            with tempfile.TemporaryDirectory() as tmp:
+                csv = write_history(result, Path(tmp) / "history.csv")
+                paths = plot_history(csv, out_dir=npz.parent)
+        else:
+            paths = plot_history(d)
     except ValueError as exc:
         raise CLIError(str(exc)) from None
     _say(args, "wrote " + ", ".join(str(p) for p in paths))
@@ -223,14 +230,28 @@ def cmd_plot(args):
 
 
 def cmd_render(args):
+    import tempfile
+
     d = Path(args.dir)
     if not d.exists():
         raise CLIError(f"{d}: no such run directory")
     try:
         from .render import find_series, render_series
-        pvd = find_series(d)
-        paths = render_series(pvd, args.increments, args.output, args.scalar,
-                              tuple(args.size))
+        if d.suffix == ".npz":                 # render from the result file
+            result = _from_result(d)
+            if result.store != "full":
+                raise CLIError(f"{d}: stored with store='history': no member fields "
+                               "to render")
+            from .vtk import write_vtk
+            with tempfile.TemporaryDirectory() as tmp:
+                pvd = write_vtk(result, Path(tmp) / "peel", args.increments or [-1])
+                paths = render_series(pvd, None if args.increments is None else [
+                    k if k >= 0 else result.n_increments + 1 + k for k in args.increments],
+                    args.output or d.parent / "render", args.scalar, tuple(args.size))
+        else:
+            pvd = find_series(d)
+            paths = render_series(pvd, args.increments, args.output, args.scalar,
+                                  tuple(args.size))
     except ImportError as exc:
         raise CLIError(f"rendering needs pyvista: {exc}", EXIT_STOPPED) from None
     except (FileNotFoundError, ValueError) as exc:
@@ -282,11 +303,22 @@ def _increments(text):
     return out
 
 
+class _Version(argparse.Action):
+    """``--version``: one line, not wrapped by argparse."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from .provenance import version_line
+        print(version_line())
+        parser.exit()
+
+
 def build_parser():
     p = argparse.ArgumentParser(
         prog="skfem-peel",
         description="Simultaneous peeling of thin elastic strip networks "
                     "(Özdemir 2017): run scene files, plot and render results.")
+    p.add_argument("--version", action=_Version, nargs=0,
+                   help="versions of skfem-peel and its dependencies, and exit")
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     r = sub.add_parser("run", help="solve a scene file and write results",
@@ -304,13 +336,14 @@ def build_parser():
                    help="render these increments after the run, e.g. '0,50,-1'")
     r.set_defaults(func=cmd_run)
 
-    pl = sub.add_parser("plot", help="redraw the plots of a run from history.csv")
-    pl.add_argument("dir", metavar="DIR")
+    pl = sub.add_parser("plot", help="redraw the plots of a run from history.csv "
+                        "(or from a result.npz)")
+    pl.add_argument("dir", metavar="DIR", help="run directory or result.npz")
     pl.add_argument("-q", "--quiet", action="store_true")
     pl.set_defaults(func=cmd_plot)
 
     rd = sub.add_parser("render", help="PNG snapshots of a run with pyvista (off-screen)")
-    rd.add_argument("dir", metavar="DIR", help="run directory (or a .pvd)")
+    rd.add_argument("dir", metavar="DIR", help="run directory, a .pvd or a result.npz")
     rd.add_argument("-i", "--increments", type=_increments, metavar="INCS",
                     help="increments to draw, e.g. '0,10,-1' (default: the last)")
     rd.add_argument("--scalar", default="axial_force",

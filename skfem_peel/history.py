@@ -7,6 +7,7 @@ the VTK writer, the plots and the command line.
 import csv
 import json
 import logging
+import re
 from pathlib import Path
 
 import numpy as np
@@ -36,24 +37,37 @@ def load_node(model):
 
 
 def _unique(labels):
-    """Make labels unique by appending ``#k`` to repeats."""
+    """Make labels unique by appending ``_k`` to repeats."""
     seen, out = {}, []
     for lab in labels:
         k = seen.get(lab, 0)
         seen[lab] = k + 1
-        out.append(lab if k == 0 else f"{lab}#{k}")
+        out.append(lab if k == 0 else f"{lab}_{k}")
     return out
+
+
+def column_label(name: str) -> str:
+    """A name as a column label that ``numpy.genfromtxt(names=True)``, pandas
+    and most tools keep as it is: letters, digits and ``_`` (others become
+    ``_``; a leading digit gets a ``_`` in front).
+
+    >>> column_label("left arm"), column_label("j-1"), column_label("2nd")
+    ('left_arm', 'j_1', '_2nd')
+    """
+    out = re.sub(r"[^A-Za-z0-9_]", "_", name)
+    return "_" + out if out[:1].isdigit() else out
 
 
 def node_labels(model, nodes):
     """Column labels of ``nodes``: the node name, else ``node<id>``."""
-    return _unique([model.node_names[n] if n < model.n_user_nodes and model.node_names[n]
-                    else f"node{n}" for n in nodes])
+    return _unique([column_label(model.node_names[n]) if n < model.n_user_nodes
+                    and model.node_names[n] else f"node{n}" for n in nodes])
 
 
 def strip_labels(model, strips):
     """Column labels of ``strips``: the strip name, else ``strip<id>``."""
-    return _unique([model.strip_names[s] or f"strip{s}" for s in strips])
+    return _unique([column_label(model.strip_names[s]) if model.strip_names[s]
+                    else f"strip{s}" for s in strips])
 
 
 def nodal_forces(model, positions, axial_force):
@@ -94,13 +108,14 @@ def history_table(result):
     nodes, u, R = prescribed_data(result)
     labels = node_labels(m, nodes)
     names = ["increment", "t"]
-    cols = [np.arange(result.n_increments + 1, dtype=float), result.t]
+    cols = [np.arange(result.n_increments + 1, dtype=float) + getattr(result, "first_row", 0),
+            result.t]
     for j, lab in enumerate(labels):
-        names += [f"{lab}.u_{c}" for c in "xyz"] + [f"{lab}.R_{c}" for c in "xyz"]
+        names += [f"{lab}_u_{c}" for c in "xyz"] + [f"{lab}_R_{c}" for c in "xyz"]
         cols += [u[:, 0, j], u[:, 1, j], u[:, 2, j], R[:, 0, j], R[:, 1, j], R[:, 2, j]]
     lp = result.peel_length
     plabels = strip_labels(m, m.peel_strip)
-    names += [f"{lab}.l_p" for lab in plabels]
+    names += [f"{lab}_l_p" for lab in plabels]
     cols += list(lp.T)
     # state code of each peeling strip (0 elastic, 1 peeling, 2 slack, 3 detached)
     if result.store == "full":
@@ -112,7 +127,7 @@ def history_table(result):
         adv[1:] = lp[1:] > lp[:-1]
         pstate = np.where(adv & ~result.detached, 1, pstate)
         n_slack = np.full(lp.shape[0], np.nan)
-    names += [f"{lab}.state" for lab in plabels]
+    names += [f"{lab}_state" for lab in plabels]
     cols += list(pstate.T.astype(float))
     names += list(STAT_COLUMNS)
     cols += [result.peeling.sum(axis=1).astype(float),
@@ -127,19 +142,33 @@ def history_table(result):
     return names, np.column_stack(cols)
 
 
+#: Integer columns of ``history.csv`` (besides the ``.state`` ones).
+INT_COLUMNS = {"increment", "n_peeling", "n_slack", "n_detached", "n_mechanism_nodes",
+               "n_contact_nodes", "newton_iterations", "factorizations", "cutbacks"}
+
+
+def csv_lines(names, table, header=True):
+    """``history.csv`` text lines for the rows of ``table`` (integer columns
+    as integers; a count that is not known, NaN, stays ``nan``)."""
+    import io
+
+    is_int = [n in INT_COLUMNS or n.endswith("_state") for n in names]
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    if header:
+        w.writerow(names)
+    for row in table:              # one line per increment
+        w.writerow([str(int(v)) if k and np.isfinite(v) else repr(float(v))
+                    for v, k in zip(row, is_int)])
+    return buf.getvalue()
+
+
 def write_history(result, path):
     """Write ``history.csv`` for ``result``; returns the path."""
     names, table = history_table(result)
     path = Path(path)
-    ints = {"increment", "n_peeling", "n_detached", "n_mechanism_nodes", "n_contact_nodes",
-            "newton_iterations", "factorizations", "cutbacks"}
-    is_int = np.array([n in ints or n.endswith(".state") for n in names])
     with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(names)
-        for row in table:          # one line per increment
-            w.writerow([str(int(v)) if k else repr(float(v))
-                        for v, k in zip(row, is_int)])
+        f.write(csv_lines(names, table))
     return path
 
 
@@ -178,11 +207,16 @@ def read_history(path):
 
 
 def write_status(path, **fields):
-    """Write ``status.json`` (``fields`` merged into a JSON object)."""
+    """Write ``status.json`` (``fields`` merged into a JSON object), through a
+    temporary file that replaces it: a reader never sees half of it."""
+    import os
+
     path = Path(path)
-    with open(path, "w") as f:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    with open(tmp, "w") as f:
         json.dump(fields, f, indent=2, default=_jsonable)
         f.write("\n")
+    os.replace(tmp, path)
     return path
 
 

@@ -15,13 +15,13 @@ from .history import read_history, read_status
 def _moving_nodes(hist):
     """Labels of prescribed nodes whose displacement is not identically zero,
     in column order."""
-    labels = [c[:-len(".u_x")] for c in hist if c.endswith(".u_x")]
+    labels = [c[:-len("_u_x")] for c in hist if c.endswith("_u_x")]
     return [lab for lab in labels
-            if any(np.any(hist[f"{lab}.u_{c}"] != 0) for c in "xyz")] or labels[:1]
+            if any(np.any(hist[f"{lab}_u_{c}"] != 0) for c in "xyz")] or labels[:1]
 
 
 def _magnitude(hist, lab, q):
-    return np.sqrt(sum(hist[f"{lab}.{q}_{c}"] ** 2 for c in "xyz"))
+    return np.sqrt(sum(hist[f"{lab}_{q}_{c}"] ** 2 for c in "xyz"))
 
 
 def _figure(size=(6.4, 4.4)):
@@ -67,13 +67,13 @@ def plot_history(source, out_dir=None, dpi=150):
     paths = [out_dir / "force-displacement.png"]
     fig.savefig(paths[0], dpi=dpi)
 
-    lp_cols = [c for c in hist if c.endswith(".l_p")]
+    lp_cols = [c for c in hist if c.endswith("_l_p")]
     if lp_cols:
         fig = _figure()
         ax = fig.add_subplot()
         u = _magnitude(hist, nodes[0], "u")
         for c in lp_cols:
-            ax.plot(u, hist[c], lw=1.2, label=c[:-len(".l_p")])
+            ax.plot(u, hist[c], lw=1.2, label=c[:-len("_l_p")])
         ax.set_xlabel(f"displacement |u| of {nodes[0]}")
         ax.set_ylabel("peel length $l_p$")
         ax.grid(True, alpha=0.3)

@@ -1,4 +1,6 @@
 """Results of a solve: histories over the stored increments (0 = undeformed)."""
+from typing import Optional
+
 import numpy as np
 
 #: Names of the codes in :attr:`Result.element_state`.
@@ -59,6 +61,31 @@ class Result:
         self.factorizations.append(getattr(stats, "factorizations", 0))
         self.residuals.append(np.array(stats.residuals))
         self.cutbacks.append(cuts)
+        if getattr(self, "on_row", None) is not None:
+            self.on_row(self, len(self._t) - 1)
+
+    #: Per-row lists (one entry per stored increment).
+    _ROWS = ("_t", "_lp", "_phi", "_active", "_x", "_R", "_N", "_lam", "_xp", "_Rp",
+             "_slack", "_detached", "mechanisms", "contact_nodes", "newton_iterations",
+             "residuals", "cutbacks", "factorizations")
+
+    def tail(self, start: int, stop: Optional[int] = None) -> "Result":
+        """Rows ``start`` (to ``stop``) as a Result of their own (no copies of
+        the arrays; ``first_row`` = ``start``): what a streamed writer needs
+        of the newest increments without the cost of every row."""
+        new = object.__new__(Result)
+        new.__dict__.update(self.__dict__)
+        for name in self._ROWS:
+            rows = getattr(self, name)
+            setattr(new, name, rows[start:stop] if len(rows) > start else rows[:0])
+        new.first_row = getattr(self, "first_row", 0) + start
+        return new
+
+    def save(self, path) -> "pathlib.Path":
+        """Write this result to ``path`` (``.npz``; see :mod:`skfem_peel.resultfile`)."""
+        from .resultfile import save_result
+
+        return save_result(self, path)
 
     def write_vtk(self, path_prefix, increments=None):
         """ParaView series (``.vtu`` per increment + ``.pvd``); see

@@ -31,7 +31,8 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
           regularization: float = _D["regularization"], max_step: Optional[float] = None,
           linear_solver: str = _D["linear_solver"], store: str = _D["store"],
           callback: Optional[Callable] = None, rtol: Optional[float] = None,
-          force_rtol: float = _D["force_rtol"], substrate: str = _D["substrate"]):
+          force_rtol: float = _D["force_rtol"], substrate: str = _D["substrate"],
+          on_row: Optional[Callable] = None):
     """Solve the displacement-controlled peeling problem of ``scene``.
 
     Parameters
@@ -79,6 +80,11 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
         "history" keeps only prescribed-node data, peel lengths and statistics.
     callback
         ``callback(increment, state, evaluation, stats)`` after every increment.
+    on_row
+        ``on_row(result, row)`` after every row stored in the result (row 0,
+        the undeformed state, included): what streams a run to disk
+        (:class:`skfem_peel.stream.RunDirectory`); ``result.tail(row)`` is the
+        newest row without the cost of the whole history.
     rtol
         Adaptive increments (default ``None``: equal ones): the step follows
         an estimate of the error of the piecewise-linear force-displacement
@@ -108,8 +114,9 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
                 linear_solver=linear_solver, store=store, rtol=rtol,
                 force_rtol=force_rtol, substrate=substrate)
     a = {k: check(k, v) for k, v in args.items()}
-    if callback is not None and not callable(callback):
-        raise SceneError(f"callback = {show(callback)}: expected a callable or None")
+    for name, fn in (("callback", callback), ("on_row", on_row)):
+        if fn is not None and not callable(fn):
+            raise SceneError(f"{name} = {show(fn)}: expected a callable or None")
     model = scene.compile() if hasattr(scene, "compile") else scene
     limits.require(run_estimate(model, a["increments"], a["store"]),
                    f"a run of {a['increments']:,} increments (store={a['store']!r})",
@@ -123,13 +130,17 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
                   np.zeros(model.npeel, bool), np.zeros(model.nelems, bool))
     ev0 = problem.evaluate(state.x, state.l_p, state.detached)
     result = Result(model, problem, a["store"])
+    result.on_row = on_row
     stats0 = Stats()
     stats0.residuals.append(0.0)
     result._append(state, ev0, stats0, 0, np.zeros(0, np.int64))
     result.rejected_steps = 0          # adaptive steps redone smaller
     result.rejected_iterations = 0     # their Newton iterations (not in newton_iterations)
-    return run(problem, result, state, ev0, cfg, a["increments"], a["rtol"],
-               a["max_cutbacks"], callback)
+    try:
+        return run(problem, result, state, ev0, cfg, a["increments"], a["rtol"],
+                   a["max_cutbacks"], callback)
+    finally:
+        result.on_row = None
 
 
 def run_estimate(model, increments: int, store: str = "full") -> "limits.Estimate":

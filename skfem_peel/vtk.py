@@ -124,13 +124,16 @@ def series_arrays(result, increments=None):
     ln = load_node(m)
     col = np.nonzero(pn == ln)[0][0]
     field_data = {
-        "increment": rows.astype(np.int32)[:, None],
+        "increment": (rows + getattr(result, "first_row", 0)).astype(np.int32)[:, None],
         "load_parameter": result.t[rows][:, None],
         "load_displacement": np.linalg.norm(disp[:, :, ln], axis=1)[:, None],
         "load_reaction": np.linalg.norm(react[:, :, pn[col]], axis=1)[:, None],
         "substrate_point": np.broadcast_to(m.substrate_point, (k, 3)),
         "substrate_normal": np.broadcast_to(m.substrate_normal, (k, 3)),
     }
+    from .provenance import vtk_fields
+    for name, v in vtk_fields().items():
+        field_data[name] = np.broadcast_to(np.array(v, dtype=np.int32), (k, len(v)))
     return dict(rows=rows, points=np.transpose(pts, (0, 2, 1)), cells=cells,
                 point_data={"displacement": np.transpose(disp, (0, 2, 1)),
                             "reaction_force": np.transpose(react, (0, 2, 1)),
@@ -163,12 +166,17 @@ def _write_vtu(path, points, cells, point_data, cell_data, field_data):
 
     mesh = meshio.Mesh(points, cells, point_data=point_data,
                        cell_data={k: _split(v, cells) for k, v in cell_data.items()})
-    meshio.write(path, mesh, file_format="vtu")
-    text = Path(path).read_text()
+    import os
+
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.vtu")
+    meshio.write(tmp, mesh, file_format="vtu")
+    text = tmp.read_text()
     tag = "<UnstructuredGrid>"
     if tag not in text:                       # pragma: no cover - meshio changed
         raise RuntimeError(f"{path}: unexpected meshio output (no {tag})")
-    Path(path).write_text(text.replace(tag, tag + _field_xml(field_data), 1))
+    _replace_text(path, text.replace(tag, tag + _field_xml(field_data), 1))
+    tmp.unlink()
 
 
 def write_pvd(path, files, times):
@@ -181,8 +189,17 @@ def write_pvd(path, files, times):
         lines.append(f'    <DataSet timestep="{float(t)!r}" group="" part="0" '
                      f"file={quoteattr(str(f))}/>")
     lines += ["  </Collection>", "</VTKFile>", ""]
-    Path(path).write_text("\n".join(lines))
+    _replace_text(Path(path), "\n".join(lines))
     return Path(path)
+
+
+def _replace_text(path, text):
+    """Write ``text`` to ``path`` through a temporary file (atomic)."""
+    import os
+
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
 
 
 def write_vtk(result, path_prefix, increments=None):

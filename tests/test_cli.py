@@ -82,20 +82,21 @@ def test_run_writes_series_history_and_plots(case_run):
     assert p.returncode == 0, p.stderr
     assert "completed 4 increments" in p.stderr
     # the progress bar: increments, reaction and peeling fronts
-    assert "4/4" in p.stderr and "|R|=" in p.stderr and "peeling 2/2" in p.stderr
+    assert "4/4" in p.stderr and "load-point reaction" in p.stderr
+    assert "fronts peeling 2/2" in p.stderr and "solving (increments)" in p.stderr
     scene, st = load_scene(CASE_III)
     res = sp.solve(scene, **dict(st["solver"], increments=4))
     h = read_history(out)
-    assert list(h)[:8] == ["increment", "t", "apex.u_x", "apex.u_y", "apex.u_z",
-                           "apex.R_x", "apex.R_y", "apex.R_z"]
+    assert list(h)[:8] == ["increment", "t", "apex_u_x", "apex_u_y", "apex_u_z",
+                           "apex_R_x", "apex_R_y", "apex_R_z"]
     np.testing.assert_array_equal(h["t"], res.t)
     np.testing.assert_array_equal(h["increment"], np.arange(5))
     for c, comp in enumerate("xyz"):
-        np.testing.assert_allclose(h[f"apex.u_{comp}"], res.displacement(0)[:, c], atol=1e-13)
-        np.testing.assert_allclose(h[f"apex.R_{comp}"], res.reaction(0)[:, c],
+        np.testing.assert_allclose(h[f"apex_u_{comp}"], res.displacement(0)[:, c], atol=1e-13)
+        np.testing.assert_allclose(h[f"apex_R_{comp}"], res.reaction(0)[:, c],
                                    rtol=1e-12, atol=1e-15)
-    np.testing.assert_array_equal(h["left.l_p"], res.peel_length[:, 0])
-    np.testing.assert_array_equal(h["right.l_p"], res.peel_length[:, 1])
+    np.testing.assert_array_equal(h["left_l_p"], res.peel_length[:, 0])
+    np.testing.assert_array_equal(h["right_l_p"], res.peel_length[:, 1])
     np.testing.assert_array_equal(h["newton_iterations"], res.newton_iterations)
     np.testing.assert_array_equal(h["factorizations"], res.factorizations)
     np.testing.assert_array_equal(h["n_contact_nodes"], [len(c) for c in res.contact_nodes])

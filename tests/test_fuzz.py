@@ -11,6 +11,7 @@ pytest -q tests/test_fuzz.py`` runs forty times as many with random seeds
 (docs/robustness.md records the last such run).
 """
 import json
+import os
 
 import numpy as np
 import pytest
@@ -242,7 +243,12 @@ def test_command_line(finished_run, tmp_path_factory, capsys, data):
         if cmd == "run":
             argv += ["-o", d, "-q", "-n", data.draw(st.sampled_from(["2", "0", "-3", "x"]))]
     before = {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()}
-    rc = _cli(argv, capsys)
+    cwd = os.getcwd()
+    os.chdir(tmp)                  # relative output paths land in the case's folder
+    try:
+        rc = _cli(argv, capsys)
+    finally:
+        os.chdir(cwd)
     if cmd == "run" and rc == 2:
         after = {f.name: f.read_bytes() for f in d.iterdir() if f.is_file()}
         lost = [n for n in before if n not in ("status.json",) and after.get(n) != before[n]]

@@ -185,3 +185,14 @@ def test_fuzzer_scenes_that_plain_newton_cannot_solve(name, monkeypatch):
     free[res.contact_nodes[-1]] = False
     scale = float(np.abs(res.axial_force[-1]).max())
     assert free.sum() > 0 and np.abs(F[:, free]).max() <= 1e-6 * scale + 1e-8
+
+
+@pytest.mark.xfail(strict=True, reason="known: the paper's criterion on segmented strips "
+                   "near slack (interior nodes held by geometric stiffness only) stalls; "
+                   "found by the fuzzing suite, docs/robustness.md")
+@pytest.mark.parametrize("name", ["fuzz_paper_one_increment.toml", "fuzz_paper_stalls.toml"])
+def test_known_paper_failures_from_the_fuzzer(name):
+    """Strict: the day these complete, this fails and the marker must go."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
+    res = sp.solve(scene, **dict(settings["solver"]))
+    assert res.ok, res.message
