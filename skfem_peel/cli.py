@@ -102,6 +102,11 @@ def cmd_run(args):
         output["every"] = args.every
     if args.render is not None:
         output["render"] = args.render
+    if args.xdmf:
+        if solver.get("store") == "history":
+            raise CLIError("--xdmf needs the member fields: the scene has "
+                           "solver.store = \"history\"")
+        output["xdmf"] = True
     if args.output is not None and not args.output.strip():
         raise CLIError("-o/--output: empty directory name")
     out = Path(args.output) if args.output else Path("out") / Path(args.scene).stem
@@ -117,7 +122,7 @@ def cmd_run(args):
     from .stream import RunDirectory, series_width
 
     base = dict(title=settings["title"], scene=str(src), output=str(out),
-                skfem_peel_version=__version__, solver=solver,
+                skfem_peel_version=__version__, solver=solver, units=settings["units"],
                 provenance=provenance(solver))
     writer = RunDirectory(out, output["prefix"], output["every"], output["vtk"],
                           width=series_width(solver.get("increments")), status=base)
@@ -154,6 +159,14 @@ def cmd_run(args):
     status = writer.finish(result)
     code = EXIT_OK if result.ok else EXIT_STOPPED
     problems = []
+    if output["xdmf"]:
+        import numpy as np
+
+        from .vtk import write_xdmf
+        n = result.n_increments
+        rows = np.union1d(np.arange(0, n + 1, output["every"]), [n])
+        status["files"]["xdmf"] = write_xdmf(result, out / f"{output['prefix']}.xdmf",
+                                             rows).name
     if output["plot"]:
         try:
             from .plot import plot_history
@@ -220,7 +233,8 @@ def cmd_plot(args):
             result = _from_result(npz)
             with tempfile.TemporaryDirectory() as tmp:
                 csv = write_history(result, Path(tmp) / "history.csv")
-                paths = plot_history(csv, out_dir=npz.parent)
+                paths = plot_history(csv, out_dir=npz.parent,
+                                     units=getattr(result.model.scene, "units", {}))
         else:
             paths = plot_history(d)
     except ValueError as exc:
@@ -334,6 +348,8 @@ def build_parser():
                    help="write every K-th increment to the series (and the last)")
     r.add_argument("--render", type=_increments, metavar="INCS",
                    help="render these increments after the run, e.g. '0,50,-1'")
+    r.add_argument("--xdmf", action="store_true",
+                   help="also write an XDMF time series (<prefix>.xdmf, meshio)")
     r.set_defaults(func=cmd_run)
 
     pl = sub.add_parser("plot", help="redraw the plots of a run from history.csv "

@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .history import read_history, read_status
+from .units import label
 
 
 def _moving_nodes(hist):
@@ -33,9 +34,11 @@ def _figure(size=(6.4, 4.4)):
     return fig
 
 
-def plot_history(source, out_dir=None, dpi=150):
+def plot_history(source, out_dir=None, dpi=150, units=None):
     """Draw the plots of a run directory (or of a ``history.csv``) into
-    ``out_dir`` (default: next to the CSV).  Returns the PNG paths."""
+    ``out_dir`` (default: next to the CSV).  Axis labels carry ``units``
+    (``{"length": ..., "force": ...}``; default: the run's ``status.json``).
+    Returns the PNG paths."""
     source = Path(source)
     csv_path = source / "history.csv" if source.is_dir() else source
     hist = read_history(csv_path)
@@ -45,6 +48,7 @@ def plot_history(source, out_dir=None, dpi=150):
         status = read_status(csv_path.parent)
     except (OSError, ValueError):
         status = {}
+    units = units if units is not None else (status.get("units") or {})
     stopped = status.get("status", "completed") not in ("completed", "running")
     title = status.get("title") or ""
     note = (f"stopped ({status['status']}) after increment "
@@ -56,9 +60,10 @@ def plot_history(source, out_dir=None, dpi=150):
     for lab in nodes:
         ax.plot(_magnitude(hist, lab, "u"), _magnitude(hist, lab, "R"),
                 ".-", ms=3, lw=1.2, label=lab)
-    ax.set_xlabel("displacement |u| of " + (nodes[0] if len(nodes) == 1
-                                             else "each prescribed node"))
-    ax.set_ylabel("reaction force |R|")
+    ax.set_xlabel(label("displacement |u| of " + (nodes[0] if len(nodes) == 1
+                                                   else "each prescribed node"),
+                        "length", units))
+    ax.set_ylabel(label("reaction force |R|", "force", units))
     ax.grid(True, alpha=0.3)
     if len(nodes) > 1:
         ax.legend(title="node")
@@ -74,8 +79,8 @@ def plot_history(source, out_dir=None, dpi=150):
         u = _magnitude(hist, nodes[0], "u")
         for c in lp_cols:
             ax.plot(u, hist[c], lw=1.2, label=c[:-len("_l_p")])
-        ax.set_xlabel(f"displacement |u| of {nodes[0]}")
-        ax.set_ylabel("peel length $l_p$")
+        ax.set_xlabel(label(f"displacement |u| of {nodes[0]}", "length", units))
+        ax.set_ylabel(label("peel length $l_p$", "length", units))
         ax.grid(True, alpha=0.3)
         if len(lp_cols) <= 12:
             ax.legend(title="strip", fontsize=8)

@@ -18,9 +18,23 @@ import numpy as np
 from .errors import show
 from .vtk import KIND_ATTACHMENT, KIND_ELEMENT, KIND_FRONT, KIND_PEELED, read_mesh
 
-LABELS = {"axial_force": "axial force N", "cauchy_stress": "Cauchy stress",
-          "elastic_stretch": "elastic stretch", "peel_length": "peel length l_p",
-          "state": "state", "strip_id": "strip id"}
+#: Colour-bar titles and the quantity of each cell array (for its unit).
+LABELS = {"axial_force": ("axial force", "force"),
+          "cauchy_stress": ("Cauchy stress", "stress"),
+          "elastic_stretch": ("elastic stretch", None),
+          "peel_length": ("peel length l_p", "length"),
+          "peel_function": ("peel function phi", "force"),
+          "state": ("state", None), "strip_id": ("strip id", None)}
+
+
+def _title(scalar, field):
+    """Colour-bar title with the unit from the ``.vtu`` field data, if any."""
+    from .units import from_codes, label
+
+    units = {q: from_codes(field[f"{q}_unit"]) for q in ("length", "force")
+             if f"{q}_unit" in field}
+    text, quantity = LABELS.get(scalar, (scalar, None))
+    return label(text, quantity, units)
 PEELED_RGB = (0.84, 0.08, 0.08)
 #: Allowed image sizes (pixels per side).
 MIN_SIZE, MAX_SIZE = 16, 8192
@@ -188,7 +202,7 @@ def render_series(pvd, increments=None, out_dir=None, scalar="axial_force",
                        {scalar: f["line_data"][scalar][el].astype(float)})
         if tubes is not None:
             pl.add_mesh(tubes, scalars=scalar, cmap="viridis", clim=clim,
-                        scalar_bar_args=dict(title=LABELS.get(scalar, scalar),
+                        scalar_bar_args=dict(title=_title(scalar, f["field"]),
                                              color="black", fmt="%.3g",
                                              position_x=0.3, position_y=0.04,
                                              width=0.4, height=0.06))

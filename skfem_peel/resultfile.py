@@ -145,6 +145,7 @@ def save_result(result, path) -> Path:
                 rejected_steps=getattr(result, "rejected_steps", 0),
                 rejected_iterations=getattr(result, "rejected_iterations", 0),
                 names=dict(nodes=list(m.scene.node_names), strips=list(m.scene.strip_names)),
+                units=dict(getattr(m.scene, "units", {})),
                 provenance=getattr(result, "provenance", None) or provenance())
     arrays["meta"] = np.array(json.dumps(meta, default=_jsonable))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
@@ -184,7 +185,9 @@ def load_result(path):
                          f"than this skfem-peel reads ({VERSION}); upgrade skfem-peel")
     try:
         z = {k: z[k] for k in z.files}
-        model = _scene_from(z, meta["names"]).compile()
+        scene = _scene_from(z, meta["names"])
+        scene.units = dict(meta.get("units", {}))
+        model = scene.compile()
         res = object.__new__(Result)
         res.model = model
         res.formulation, res.tension_only = meta["formulation"], meta["tension_only"]

@@ -41,7 +41,7 @@ def _vector(value, what, allow_none=False):
             continue
         try:
             out[i] = float(v)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise SceneError(f"{what}: component {i} is not a number: {show(v)}") from None
         if not np.isfinite(out[i]):
             raise SceneError(f"{what}: component {i} is {show(v)}; it must be finite")
@@ -55,7 +55,7 @@ def _vectors(value, n, what):
     """``(3, n)`` finite array (a single 3-vector is broadcast)."""
     try:
         a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(f"{what}: not an array of numbers") from None
     if a.shape == (3,):
         a = np.repeat(a[:, None], n, axis=1)
@@ -76,7 +76,7 @@ def _scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0
     """``(n,)`` array of positive (or non-negative) finite numbers."""
     try:
         a = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(f"{_label(kind, first, names)}: {what}: not a number: {show(value)}") from None
     a = np.broadcast_to(a, (n,)).copy() if a.ndim == 0 or a.shape == (n,) else None
     if a is None:
@@ -127,7 +127,7 @@ def pair_table(value, what, label, pair, min_rows=1):
     """A finite ``(k, 2)`` array of pairs (histories, J profiles) or a clear error."""
     try:
         tab = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise SceneError(f"{what}: {label} must be a list of {pair} pairs") from None
     if tab.ndim != 2 or tab.shape[1] != 2 or tab.shape[0] < min_rows:
         raise SceneError(f"{what}: {label} must be a list of at least {min_rows} "
@@ -277,6 +277,9 @@ class Scene:
         self._n_nodes = 0
         self._n_strips = 0
         self._profiles = []         # J profiles by id (object column)
+        #: Optional unit names, ``{"length": "mm", "force": "N"}`` (labels only:
+        #: the solver is unit-free; any consistent set works).
+        self.units = {}
 
     # -- substrate and nodes ------------------------------------------------
     def set_substrate(self, point, normal):

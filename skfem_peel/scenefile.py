@@ -23,8 +23,9 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover
     import tomli as tomllib
 
-TOP_KEYS = ("title", "description", "substrate", "materials", "nodes", "strip",
+TOP_KEYS = ("title", "description", "units", "substrate", "materials", "nodes", "strip",
             "peeling_strip", "prescribe", "fix", "solver", "output")
+UNITS_KEYS = ("length", "force")
 SUBSTRATE_KEYS = ("point", "normal", "tol")
 MATERIAL_KEYS = ("E", "A", "b", "J")
 STRIP_KEYS = ("name", "from", "to", "material", "E", "A", "segments")
@@ -38,7 +39,7 @@ SOLVER_KEYS = {name: ({"int": "int>=0" if o.low == 0 else "int>0",
                        "float": "float>0" if o.low_open else "float>=0"}.get(o.kind, o.kind),
                       o.default) for name, o in OPTIONS.items()}
 #: Output choices of ``skfem-peel run``: name -> (kind, default).
-OUTPUT_KEYS = {"vtk": ("bool", True), "prefix": ("str", "peel"),
+OUTPUT_KEYS = {"vtk": ("bool", True), "xdmf": ("bool", False), "prefix": ("str", "peel"),
                "every": ("int>0", 1), "plot": ("bool", True),
                "render": ("intlist", []), "render_scalar": ("str", "axial_force")}
 FREE = "free"
@@ -233,6 +234,14 @@ class _Loader:
         if "tol" in sub:
             kw["tol"] = self.number(sub["tol"], ("substrate", "tol"))
         scene = self.call(Scene, ("substrate",), **kw)
+        units = self.table(data.get("units", {}), ("units",))
+        self.keys(units, UNITS_KEYS, ("units",))
+        for k, v in units.items():
+            v = self.string(v, ("units", k))
+            if not re.fullmatch(r"[^\x00-\x1f\x7f]{1,20}", v) or not v.strip():
+                self.fail(("units", k), f"{show(v)}: expected a unit name of 1 to 20 "
+                          "printable characters, e.g. \"mm\" or \"N\"")
+        scene.units = dict(units)
 
         materials = self.table(data.get("materials", {}), ("materials",))
         for name, mat in materials.items():
@@ -411,12 +420,14 @@ class _Loader:
             if sv[name] is None:
                 del sv[name]
         ov = out["output"]
-        if sv["store"] == "history" and (ov["vtk"] or ov["render"]):
+        if sv["store"] == "history" and (ov["vtk"] or ov["render"] or ov["xdmf"]):
             self.fail(("solver", "store"), "store = \"history\" keeps no member "
-                      "fields: set output.vtk = false and output.render = [] too")
+                      "fields: set output.vtk = false, output.xdmf = false and "
+                      "output.render = [] too")
         if not re.fullmatch(r"[A-Za-z0-9_.\-]+", ov["prefix"]):
             self.fail(("output", "prefix"), f"'{ov['prefix']}' must be a plain file "
                       "name (letters, digits, _ . -)")
+        out["units"] = dict(data.get("units", {}))
         out["title"] = data.get("title", "")
         out["description"] = data.get("description", "")
         out["source"] = str(self.path)

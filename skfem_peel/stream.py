@@ -43,7 +43,7 @@ def earlier_run(out: Path) -> list:
     for p in out.iterdir():
         if p.name == "previous":
             continue
-        if p.is_file() and (p.name in RUN_FILES or p.suffix in (".pvd", ".vtu")
+        if p.is_file() and (p.name in RUN_FILES or p.suffix in (".pvd", ".vtu", ".xdmf")
                             or p.name in ("scene.toml", "scene.json")
                             or re.fullmatch(r"\..*\.tmp(\.vtu)?", p.name)):
             found.append(p)

@@ -132,6 +132,10 @@ def series_arrays(result, increments=None):
         "substrate_normal": np.broadcast_to(m.substrate_normal, (k, 3)),
     }
     from .provenance import vtk_fields
+    from .units import to_codes
+    for q, name in getattr(m.scene, "units", {}).items():
+        code = to_codes(name)
+        field_data[f"{q}_unit"] = np.broadcast_to(np.array(code, np.int32), (k, len(code)))
     for name, v in vtk_fields().items():
         field_data[name] = np.broadcast_to(np.array(v, dtype=np.int32), (k, len(v)))
     return dict(rows=rows, points=np.transpose(pts, (0, 2, 1)), cells=cells,
@@ -245,3 +249,39 @@ def read_mesh(path, **kwargs):
         what = f"{type(exc).__name__}: {str(exc)[:100]}" if not isinstance(
             exc, SystemExit) else "no meshio reader could read it"
         raise ValueError(f"{path}: not a readable mesh file ({what})") from None
+
+
+def write_xdmf(result, path, increments=None):
+    """An XDMF time series (``.xdmf``) through meshio's ``TimeSeriesWriter``
+    for FEniCS and meshio users: the mesh at its reference positions once,
+    then per stored increment (or the chosen ``increments``) at ``t`` the
+    point data (``displacement``: warp by it for the deformed geometry,
+    ``reaction_force``, ``prescribed``) and every cell array of the ``.vtu``
+    files.  Data are written inline (XML), so no HDF5 library is needed.
+    Returns the path."""
+    import contextlib
+    import io
+
+    import meshio
+
+    path = Path(path)
+    if path.suffix != ".xdmf":
+        path = path.with_suffix(".xdmf")
+    arr = series_arrays(result, increments)
+    ref = arr["points"][0] - arr["point_data"]["displacement"][0]
+    # one block of line cells (elements, then peeled parts): meshio's XDMF
+    # writer mangles mixed line/vertex topologies; fronts and attachment
+    # points are points of the mesh all the same
+    lines = [c for c in arr["cells"] if c[0] == "line"]
+    nl = sum(c[1].shape[0] for c in lines)
+    cells = [("line", np.vstack([c[1] for c in lines]))]
+    with contextlib.redirect_stdout(io.StringIO()):
+        with meshio.xdmf.TimeSeriesWriter(path, data_format="XML") as w:
+            w.write_points_cells(ref, cells)
+            for j, row in enumerate(arr["rows"]):
+                w.write_data(float(result.t[row]),
+                             point_data={k: np.ascontiguousarray(v[j])
+                                         for k, v in arr["point_data"].items()},
+                             cell_data={k: [np.ascontiguousarray(v[j][:nl])]
+                                        for k, v in arr["cell_data"].items()})
+    return path

@@ -227,3 +227,52 @@ def test_rerun_with_another_prefix_does_not_mix(tmp_path, capsys):
     assert sorted(p.name for p in d.glob("*.pvd")) == ["other.pvd"]
     assert not (d / "previous").exists()              # replaced by a finished run
     assert main(["render", str(d), "--size", "64", "48"]) == 0
+
+
+def test_xdmf_time_series(tmp_path):
+    """`--xdmf`: meshio reads the series back; reference points plus the
+    displacement give the deformed positions of every increment."""
+    import meshio
+
+    d = tmp_path / "d"
+    assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "6", "--xdmf"]) == 0
+    res = load_result(d)
+    with meshio.xdmf.TimeSeriesReader(str(d / "peel.xdmf")) as rd:
+        pts, cells = rd.read_points_cells()
+        assert rd.num_steps == 7
+        for k in range(rd.num_steps):
+            t, pd, cd = rd.read_data(k)
+            assert t == pytest.approx(res.t[k])
+            x = pts + pd["displacement"]
+            np.testing.assert_allclose(x[:res.model.nnodes], res.positions[k].T,
+                                       atol=1e-12)
+            np.testing.assert_allclose(cd["axial_force"][0][:res.model.nelems],
+                                       res.axial_force[k], rtol=1e-14)
+    assert json.loads((d / "status.json").read_text())["files"]["xdmf"] == "peel.xdmf"
+
+
+def test_units_label_plots_renders_and_files(tmp_path):
+    """[units] reaches status.json, the result file, the .vtu field data and
+    the labels; without it no unit is printed."""
+    from skfem_peel.units import label
+    from skfem_peel.vtk import read_mesh
+
+    text = CASE_III.read_text().replace("[substrate]", '[units]\nlength = "mm"\n'
+                                        'force = "N"\n\n[substrate]')
+    scene = tmp_path / "u.toml"
+    scene.write_text(text)
+    d = tmp_path / "d"
+    assert main(["run", str(scene), "-o", str(d), "-q", "-n", "3"]) == 0
+    assert json.loads((d / "status.json").read_text())["units"] == {"length": "mm",
+                                                                    "force": "N"}
+    assert load_result(d).model.scene.units == {"length": "mm", "force": "N"}
+    f = read_mesh(d / "peel_0003.vtu").field_data
+    assert "".join(map(chr, f["force_unit"].ravel())) == "N"
+    from skfem_peel.render import _title
+    assert _title("cauchy_stress", {k: np.ravel(v) for k, v in f.items()}) == \
+        "Cauchy stress [N/mm^2]"
+    assert _title("axial_force", {}) == "axial force"
+    assert label("reaction force |R|", "force", {}) == "reaction force |R|"
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text.replace('force = "N"', 'force = ""'))
+    assert main(["check", str(bad)]) == 2
