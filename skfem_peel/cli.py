@@ -261,11 +261,12 @@ def cmd_render(args):
                 pvd = write_vtk(result, Path(tmp) / "peel", args.increments or [-1])
                 paths = render_series(pvd, None if args.increments is None else [
                     k if k >= 0 else result.n_increments + 1 + k for k in args.increments],
-                    args.output or d.parent / "render", args.scalar, tuple(args.size))
+                    args.output or d.parent / "render", args.scalar, tuple(args.size),
+                    gif=args.gif, fps=args.fps)
         else:
             pvd = find_series(d)
             paths = render_series(pvd, args.increments, args.output, args.scalar,
-                                  tuple(args.size))
+                                  tuple(args.size), gif=args.gif, fps=args.fps)
     except ImportError as exc:
         raise CLIError(f"rendering needs pyvista: {exc}", EXIT_STOPPED) from None
     except (FileNotFoundError, ValueError) as exc:
@@ -367,6 +368,10 @@ def build_parser():
     rd.add_argument("--size", type=int, nargs=2, default=(1280, 960), metavar=("W", "H"))
     rd.add_argument("-o", "--output", metavar="OUTDIR",
                     help="where to write the PNGs (default DIR/render)")
+    rd.add_argument("--gif", metavar="FILE",
+                    help="also write the frames as an animated GIF (imageio)")
+    rd.add_argument("--fps", type=float, default=5.0,
+                    help="frames per second of the GIF (default 5)")
     rd.add_argument("-q", "--quiet", action="store_true")
     rd.set_defaults(func=cmd_render)
 

@@ -13,6 +13,10 @@ from .history import read_history, read_status
 from .units import label
 
 
+#: Above this many peeling strips the peel-length plot shows their spread.
+MAX_CURVES = 40
+
+
 def _moving_nodes(hist):
     """Labels of prescribed nodes whose displacement is not identically zero,
     in column order."""
@@ -77,13 +81,23 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
         fig = _figure()
         ax = fig.add_subplot()
         u = _magnitude(hist, nodes[0], "u")
-        for c in lp_cols:
-            ax.plot(u, hist[c], lw=1.2, label=c[:-len("_l_p")])
+        if len(lp_cols) <= MAX_CURVES:
+            for c in lp_cols:
+                ax.plot(u, hist[c], lw=1.2, label=c[:-len("_l_p")])
+        else:                     # many strips: their spread, not a curve each
+            L = np.column_stack([hist[c] for c in lp_cols])
+            q = np.percentile(L, [0, 10, 50, 90, 100], axis=1)
+            ax.fill_between(u, q[0], q[4], color="C0", alpha=0.15, lw=0,
+                            label=f"all {len(lp_cols)} strips (min to max)")
+            ax.fill_between(u, q[1], q[3], color="C0", alpha=0.3, lw=0,
+                            label="10 % to 90 %")
+            ax.plot(u, q[2], color="C0", lw=1.4, label="median")
+            ax.plot(u, L.mean(axis=1), color="C1", lw=1.2, ls="--", label="mean")
         ax.set_xlabel(label(f"displacement |u| of {nodes[0]}", "length", units))
         ax.set_ylabel(label("peel length $l_p$", "length", units))
         ax.grid(True, alpha=0.3)
-        if len(lp_cols) <= 12:
-            ax.legend(title="strip", fontsize=8)
+        if len(lp_cols) <= 12 or len(lp_cols) > MAX_CURVES:
+            ax.legend(title="strip" if len(lp_cols) <= 12 else None, fontsize=8)
         ax.set_title("\n".join(s for s in (title, note) if s) or "peel lengths",
                      fontsize=10)
         paths.append(out_dir / "peel-lengths.png")

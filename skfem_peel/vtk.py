@@ -119,7 +119,14 @@ def series_arrays(result, increments=None):
         "peel_function": per_cell(phi_elem, phi),
         "state": per_cell(state, state[:, pe]),
         "peeled": rep(peeled),
+        # bonded length still ahead of each front (NaN: unbounded), its direction
+        "bonded_remaining": per_cell(np.full((k, ne), np.nan),
+                                     np.where(np.isfinite(m.bonded), m.bonded - lp, np.nan)),
     }
+    if npl:
+        direction = np.zeros((ne + 3 * npl, 3))
+        direction[ne:] = np.tile(m.n_p.T, (3, 1))
+        cell_data["peel_direction"] = rep(direction)
 
     ln = load_node(m)
     col = np.nonzero(pn == ln)[0][0]

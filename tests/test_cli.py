@@ -222,3 +222,27 @@ def test_import_stays_light():
                        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)))
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "[]"
+
+
+def test_render_series_shares_one_view_and_animates(case_run, tmp_path):
+    """Frames of one call share bounds, camera and colour scale (fitted to all
+    of them); --gif writes every frame into one animated GIF."""
+    import imageio
+
+    from skfem_peel.render import _clim, _frame, _view, read_series, select
+
+    p, out = case_run
+    series = read_series(out / "peel.pvd")
+    frames = [_frame(f) for _, _, f in select(series, [0, -1])]
+    v_all, v_last = _view(frames), _view(frames[1:])
+    pts = np.vstack([f["points"] for f in frames])
+    assert np.all(v_all["lo"] <= pts.min(axis=0)) and np.all(v_all["hi"] >= pts.max(axis=0))
+    assert v_all["diag"] >= v_last["diag"]
+    forces = np.concatenate([f["line_data"]["axial_force"][f["line_data"]["cell_kind"] == 0]
+                             for f in frames])
+    assert _clim(frames, "axial_force") == [forces.min(), forces.max()]
+    gif = tmp_path / "peel.gif"
+    assert main(["render", str(out), "-i", "0,2,-1", "-o", str(tmp_path / "g"),
+                 "--size", "160", "120", "--gif", str(gif), "-q"]) == 0
+    assert len(imageio.mimread(gif)) == 3
+    assert main(["render", str(out), "--fps", "0", "-q"]) == 2
