@@ -276,3 +276,27 @@ def test_units_label_plots_renders_and_files(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text(text.replace('force = "N"', 'force = ""'))
     assert main(["check", str(bad)]) == 2
+
+
+@pytest.mark.filterwarnings("ignore:No artists with labels")     # the stubs draw nothing
+def test_peel_length_plot_of_many_strips_is_a_spread(tmp_path, monkeypatch):
+    """Above MAX_CURVES strips the plot draws their spread (two bands, median,
+    mean), not a line per strip."""
+    from matplotlib.axes import Axes
+
+    from skfem_peel import plot
+
+    n = plot.MAX_CURVES + 10
+    lines, bands = [], []
+    monkeypatch.setattr(Axes, "plot", lambda self, *a, **k: lines.append(k.get("label")))
+    monkeypatch.setattr(Axes, "fill_between", lambda self, *a, **k: bands.append(
+        k.get("label")))
+    cols = ["increment", "t", "p_u_x", "p_u_y", "p_u_z", "p_R_x", "p_R_y", "p_R_z"] + [
+        f"s{i}_l_p" for i in range(n)]
+    rows = [[k, k / 4, 0, 0, k, 0, 0, 1] + [k * i / n for i in range(n)] for k in range(5)]
+    csv = tmp_path / "history.csv"
+    csv.write_text(",".join(cols) + "\n" + "\n".join(",".join(map(str, r)) for r in rows)
+                   + "\n")
+    plot.plot_history(csv)
+    assert bands == [f"all {n} strips (min to max)", "10 % to 90 %"]
+    assert lines[-2:] == ["median", "mean"]
