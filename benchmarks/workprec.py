@@ -150,7 +150,9 @@ def case3(ns, M, repeats=3, adaptive_rtols=()):
 # --- (b) staple pin -----------------------------------------------------------------
 
 STAPLE = dict(contrast=10, bc="II")
-STAPLE_SOLVE = dict(tension_only="slack")
+# the BC II junctions sit on the substrate and dip onto it once laterals go
+# slack: unilateral contact (the stop rule would end the run at increment 2)
+STAPLE_SOLVE = dict(tension_only="slack", substrate="contact")
 
 
 def _staple_curve(res, info):

@@ -45,13 +45,28 @@ def test_indefinite_tangent_falls_back_to_superlu():
     np.testing.assert_allclose(x, spsolve(K.tocsc(), b), rtol=1e-10, atol=1e-12)
 
 
-def test_nonsymmetric_tangent_uses_gmres_on_the_true_system():
+def test_nonsymmetric_tangent_uses_gmres_on_the_true_system(monkeypatch):
+    """QDLDL factors the symmetric part; GMRES preconditioned with it solves
+    the true system (no SuperLU fallback), which the symmetric part alone
+    would not."""
+    import scipy.sparse.linalg as spla
+
+    calls = []
+    real = spla.gmres
+
+    def spy(*a, **k):
+        calls.append(1)
+        return real(*a, **k)
+    monkeypatch.setattr(spla, "gmres", spy)
     K, b = _spd()
     N = sps.random(K.shape[0], K.shape[0], density=0.02, random_state=3) * 0.05
     K = (K + N).tocsr()                                # slightly non-symmetric
     ls = LinearSolver("qdldl")
     x = ls.solve(K, b, symmetric=False)
+    assert calls and ls.fallbacks == 0
     np.testing.assert_allclose(K @ x, b, atol=1e-10)
+    x_sym = spla.spsolve((0.5 * (K + K.T)).tocsc(), b)
+    assert np.linalg.norm(K @ x_sym - b) > 1e-6 * np.linalg.norm(b)
 
 
 def test_backends_agree_on_a_solve_and_bad_name_is_refused():

@@ -18,8 +18,11 @@ def _helix(n=12):
     return MeshLine3D(p, t)
 
 
-def test_stock_meshline1_is_broken_in_3d():
-    """The reason MeshLine3D exists: MeshLine1 measures only the x-extent."""
+def test_upstream_meshline1_is_still_broken_in_3d():
+    """An early warning on an upstream bug, not a test of this package: in
+    scikit-fem 12, MeshLine1 with 3-D points measures only the x-extent (the
+    reason MeshLine3D exists).  The day scikit-fem fixes it this test fails —
+    then MeshLine3D can give way to the stock mesh."""
     p = np.array([[0.0, 0.0], [0.0, 3.0], [0.0, 4.0]])     # length 5, along y-z
     t = np.array([[0], [1]])
     good = Functional(lambda w: 1.0).assemble(Basis(MeshLine3D(p, t), ElementLineP1()))
@@ -30,7 +33,7 @@ def test_stock_meshline1_is_broken_in_3d():
             bad = Functional(lambda w: 1.0).assemble(Basis(stock, ElementLineP1()))
         except Exception:
             bad = np.nan
-    assert not bad == pytest.approx(5.0)
+    assert not bad == pytest.approx(5.0), "scikit-fem's MeshLine1 now works in 3-D"
 
 
 def test_measure_mapping_and_refinement():
@@ -83,7 +86,11 @@ def test_vector_dofs_and_truss_stiffness_against_bilinear_form():
     K_reg = K_form + 1e-12 * np.eye(b.N)
     from scipy.sparse import csr_matrix
     u = solve(*condense(csr_matrix(K_reg), f, D=D))
-    assert np.all(np.isfinite(u))
+    # condense + solve is the reduced system, solved densely here, and zero on D
+    free = np.setdiff1d(np.arange(b.N), D)
+    np.testing.assert_allclose(u[free], np.linalg.solve(K_reg[np.ix_(free, free)], f[free]),
+                               rtol=1e-9)
+    assert np.all(u[D] == 0) and np.linalg.norm(u) > 0
 
 
 def test_scene_mesh_save_roundtrip(tmp_path):
