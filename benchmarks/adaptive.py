@@ -10,7 +10,7 @@ import numpy as np
 
 
 def solve_adaptive(model, rtol, tol=1e-8, formulation="paper", tension_only="slack",
-                   linear_solver="auto"):
+                   linear_solver="auto", **solve_kwargs):
     """Solve ``model`` with adaptive increments; returns a dict with ``t``
     (path parameter of each converged step, 0 first), ``reactions`` (k, 3,
     n_prescribed_nodes), ``presc_nodes``, ``iterations`` (per accepted step),
@@ -19,7 +19,8 @@ def solve_adaptive(model, rtol, tol=1e-8, formulation="paper", tension_only="sla
     import skfem_peel as sp
 
     res = sp.solve(model, increments=1, rtol=rtol, tol=tol, formulation=formulation,
-                   tension_only=tension_only, linear_solver=linear_solver, store="history")
+                   tension_only=tension_only, linear_solver=linear_solver, store="history",
+                   **solve_kwargs)
     if not res.ok:
         raise RuntimeError(f"adaptive run failed: {res.message}")
     presc = res.prescribed_nodes

@@ -107,7 +107,8 @@ def _start(problem, state, tau, stats, merit, x0=None):
     x = (state.x if x0 is None else x0).copy()
     problem.place_prescribed(x, tau)
     it = iterate(problem, state, x, stats)
-    if x0 is None and state.velocity is not None:
+    if x0 is None and state.velocity is not None and problem.pattern is not None:
+        # (every junction prescribed: the predictor is the same configuration)
         xp = state.x + state.velocity * (tau - state.t)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
