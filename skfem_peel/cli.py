@@ -85,7 +85,7 @@ def _load(path):
         raise CLIError(str(exc)) from None
 
 
-class Terminated(Exception):
+class Terminated(BaseException):
     """SIGTERM during a run (handled like Ctrl-C)."""
 
 

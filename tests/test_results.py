@@ -181,7 +181,7 @@ def test_interrupted_run_keeps_every_increment(tmp_path, sig):
     status = json.loads((d / "status.json").read_text())
     assert status["status"] == "interrupted"
     n = status["completed_increments"]
-    assert n >= 30 and f"increments 0..{n} are in" in status["message"]
+    assert n >= 29 and f"increments 0..{n} are in" in status["message"]   # 30 rows seen
     assert status["previous_run"] == "previous/"
     assert (d / "previous" / "history.csv").read_text() == earlier
     res = load_result(d)
