@@ -11,6 +11,9 @@ with the length ``|DF|`` as the measure and the Moore-Penrose inverse
 ``DF^T / |DF|^2`` as ``invDF``, so gradients come out as tangential
 derivatives ``d/ds`` along the strip.  Everything else (DOF numbering,
 ``refined()``, ``Mesh.save``, assembly, ``condense``/``solve``) is scikit-fem's.
+``MeshLine3D.load`` reads one back; so does ``skfem.Mesh.load`` once this module
+is imported (scikit-fem 12 alone would return a MeshLine1 of the
+x-coordinates: silently another mesh).
 """
 from dataclasses import dataclass
 
@@ -127,20 +130,46 @@ class MeshLine3D(MeshLine1):
         """Read the points and 'line' cells of any file meshio can read."""
         from .vtk import read_mesh
 
-        m = read_mesh(filename, **kwargs)
+        return cls.from_meshio(read_mesh(filename, **kwargs), str(filename))
+
+    @classmethod
+    def from_meshio(cls, m, what: str = "mesh"):
+        """The points (padded to 3-D) and 'line' cells of a ``meshio.Mesh``."""
         lines = [c.data for c in m.cells if c.type == "line"]
         if not lines:
-            raise ValueError(f"{filename}: no 'line' cells to build a MeshLine3D")
+            raise ValueError(f"{what}: no 'line' cells to build a MeshLine3D")
         pts = np.zeros((3, m.points.shape[0]))
         pts[:m.points.shape[1]] = m.points.T
         return cls(pts, np.vstack(lines).T)
 
 
 def _register_with_skfem_io():
-    """Let ``Mesh.save`` (skfem.io.meshio) write MeshLine3D as meshio 'line'."""
+    """Let ``Mesh.save`` (skfem.io.meshio) write MeshLine3D as meshio 'line',
+    and ``skfem.Mesh.load`` read a line mesh whose points leave the x-axis
+    back as a MeshLine3D (scikit-fem 12 would keep only their x-coordinates
+    in a MeshLine1: silently another mesh)."""
     from skfem.io import meshio as skfem_meshio
 
     skfem_meshio.TYPE_MESH_MAPPING.setdefault(MeshLine3D, "line")
+    original = skfem_meshio.from_meshio
+    if getattr(original, "_keeps_3d_lines", False):
+        return
+
+    def from_meshio(m, out=None, *args, **kwargs):
+        cells = m.cells_dict
+        if (kwargs.get("force_meshio_type") in (None, "line") and "line" in cells
+                and set(cells) <= {"line", "vertex"} and m.points.ndim == 2
+                and m.points.shape[1] > 1 and np.any(m.points[:, 1:] != 0)):
+            mesh = MeshLine3D.from_meshio(m)
+            if out is not None:
+                for i, field in enumerate(out):
+                    out[i] = getattr(m, field)
+            return mesh
+        return original(m, out, *args, **kwargs)
+
+    from_meshio._keeps_3d_lines = True
+    from_meshio.__doc__ = original.__doc__
+    skfem_meshio.from_meshio = from_meshio
 
 
 _register_with_skfem_io()

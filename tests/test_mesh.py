@@ -111,3 +111,25 @@ def test_scene_mesh_save_roundtrip(tmp_path):
     np.testing.assert_array_equal(again.t, model.mesh.t)
     np.testing.assert_allclose(again.p, model.mesh.p)
     np.testing.assert_allclose(sum(model.mesh.lengths()), np.sqrt(1 + 4 + 100))
+
+
+def test_skfem_mesh_load_keeps_a_3d_line_mesh(tmp_path):
+    """scikit-fem 12's Mesh.load turns a saved line mesh with 3-D points into a
+    MeshLine1 of the x-coordinates (silently another mesh); with skfem_peel's
+    mesh module imported it comes back as the MeshLine3D that was saved.
+    Genuine 1-D line meshes and other meshes load as before."""
+    import skfem
+
+    p = np.array([[0.0, 1.0, 2.0], [0.0, 0.5, 1.0], [0.0, 0.0, 3.0]])
+    m = MeshLine3D(p, np.array([[0, 1], [1, 2]]))
+    m.save(tmp_path / "l3.vtu")
+    back = skfem.Mesh.load(tmp_path / "l3.vtu")
+    assert type(back) is MeshLine3D
+    np.testing.assert_array_equal(back.p, p)
+    np.testing.assert_array_equal(back.t, m.t)
+    np.testing.assert_allclose(back.lengths(), m.lengths())
+    MeshLine1(np.array([[0.0, 1.0, 2.0]]), np.array([[0, 1], [1, 2]])).save(
+        tmp_path / "l1.vtu")
+    assert type(skfem.Mesh.load(tmp_path / "l1.vtu")) is MeshLine1
+    skfem.MeshTri().save(tmp_path / "t.vtk")
+    assert type(skfem.Mesh.load(tmp_path / "t.vtk")).__name__ == "MeshTri1"
