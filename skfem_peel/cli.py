@@ -278,18 +278,13 @@ def cmd_render(args):
 def _fits(model, solver):
     """The run's memory estimate; a CLIError (exit 2) when it cannot fit."""
     from .errors import SceneError
-    from .limits import require
-    from .solver import run_estimate
+    from .solver import require_memory
 
-    inc, store = solver.get("increments", 100), solver.get("store", "full")
-    est = run_estimate(model, inc, store)
     try:
-        require(est, f"a run of {inc:,} increments (store={store!r})",
-                "use fewer increments" + (" or store='history'"
-                                          if store == "full" else ""))
+        return require_memory(model, solver.get("increments", 100),
+                              solver.get("store", "full"))
     except SceneError as exc:
         raise CLIError(str(exc)) from None
-    return est
 
 
 def cmd_check(args):
@@ -397,6 +392,9 @@ def main(argv=None):
     except CLIError as exc:
         print(f"skfem-peel: error: {one_line(exc)}", file=sys.stderr)
         return exc.code
+    except KeyboardInterrupt:        # outside a solve (run handles its own): no traceback
+        print("skfem-peel: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
     except Exception as exc:
         if os.environ.get("SKFEM_PEEL_DEBUG"):
             raise

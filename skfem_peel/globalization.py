@@ -48,6 +48,8 @@ class Energy:
     """The reduced potential as merit: descent directions from a positive
     definite (shifted if need be) tangent, Armijo decrease of ``Phi``."""
     name = "energy"
+    #: Shift ``mu`` (of ``mu D``) the tangent starts from (Damped: adaptive).
+    mu = 0.0
 
     def better(self, it: Iterate, other: Iterate) -> bool:
         return it.energy_change(other) < 0
@@ -57,7 +59,7 @@ class Energy:
         a gap), ``K`` shifted by ``mu D`` (``D`` the axial stiffness at each
         DOF) until positive definite, so ``du`` lowers the energy."""
         K, rhs = _model(problem, it, taut)
-        mu = 0.0
+        mu = self.mu
         while True:
             T = K if mu == 0.0 else K.shifted(mu * problem.D)
             try:
@@ -109,20 +111,6 @@ class Damped(Energy):
 
     def __init__(self, mu: float = 1e-4):
         self.mu = mu
-
-    def direction(self, problem: Problem, it: Iterate, stats: Stats, taut=None):
-        K, rhs = _model(problem, it, taut)
-        mu = self.mu
-        while True:
-            try:
-                du, pd = problem.linear.solve_spd(K.shifted(mu * problem.D), rhs)
-            except SolveError:
-                du, pd = None, False
-            stats.factorizations += 1
-            if du is not None and np.all(np.isfinite(du)) and (
-                    pd or (pd is None and rhs @ du > 0)):
-                return du
-            mu = _next_shift(mu, stats)
 
     def after_step(self, cut: bool) -> None:
         self.mu = min(self.mu * 8.0, 1e6) if cut else max(self.mu / 4.0, 1e-12)

@@ -198,11 +198,12 @@ def read_history(path):
         logger.warning("%s: the last row is incomplete (cut mid-line); it is left out",
                        path)
         body = body[:-1]
-    bad = [i for i, r in enumerate(body) if not numeric(r)]
-    if bad:
-        raise ValueError(f"{path}: row {bad[0] + 2} does not match the {len(names)} "
-                         "header columns or holds non-numbers")
-    data = np.array(body, dtype=float).reshape(len(body), len(names))
+    try:
+        data = np.array(body, dtype=float).reshape(len(body), len(names))
+    except ValueError:              # rows of other lengths or non-numbers: say which
+        bad = next((i for i, r in enumerate(body) if not numeric(r)), 0)
+        raise ValueError(f"{path}: row {bad + 2} does not match the {len(names)} "
+                         "header columns or holds non-numbers") from None
     return {n: data[:, k] for k, n in enumerate(names)}
 
 

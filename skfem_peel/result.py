@@ -1,4 +1,5 @@
 """Results of a solve: histories over the stored increments (0 = undeformed)."""
+from pathlib import Path
 from typing import Optional
 
 import numpy as np
@@ -81,7 +82,7 @@ class Result:
         new.first_row = getattr(self, "first_row", 0) + start
         return new
 
-    def save(self, path) -> "pathlib.Path":
+    def save(self, path) -> Path:
         """Write this result to ``path`` (``.npz``; see :mod:`skfem_peel.resultfile`)."""
         from .resultfile import save_result
 

@@ -63,19 +63,15 @@ def _scene_arrays(scene) -> dict:
         (scene.substrate_point, scene.substrate_normal)), "scene.tol": np.array(scene.tol)}
     for k, v in c.items():
         if k == "J" and v.dtype == object:
-            profiles, ids, vals = [], np.full(v.size, -1, np.int64), np.zeros(v.size)
+            profiles, ids, vals = {}, np.full(v.size, -1, np.int64), np.zeros(v.size)
             for i, j in enumerate(v):
                 if isinstance(j, Profile):
-                    hit = next((n for n, p in enumerate(profiles) if p is j), None)
-                    if hit is None:
-                        profiles.append(j)
-                        hit = len(profiles) - 1
-                    ids[i] = hit
+                    ids[i] = profiles.setdefault(id(j), (len(profiles), j))[0]
                 else:
                     vals[i] = float(j)
             out["scene.col.J"] = vals
             out["scene.J_profile"] = ids
-            for n, p in enumerate(profiles):
+            for n, p in profiles.values():
                 out[f"scene.profile.{n}"] = np.column_stack((p.s, p.J))
         else:
             out[f"scene.col.{k}"] = np.asarray(v)

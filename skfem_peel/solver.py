@@ -118,10 +118,7 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
         if fn is not None and not callable(fn):
             raise SceneError(f"{name} = {show(fn)}: expected a callable or None")
     model = scene.compile() if hasattr(scene, "compile") else scene
-    limits.require(run_estimate(model, a["increments"], a["store"]),
-                   f"a run of {a['increments']:,} increments (store={a['store']!r})",
-                   "use fewer increments" + (" or store='history'"
-                                             if a["store"] == "full" else ""))
+    require_memory(model, a["increments"], a["store"])
     problem = Problem(model, a["formulation"], a["tension_only"], a["regularization"],
                       a["linear_solver"], substrate=a["substrate"])
     cfg = Settings(a["tol"], a["force_rtol"], a["max_iter"],
@@ -148,3 +145,13 @@ def run_estimate(model, increments: int, store: str = "full") -> "limits.Estimat
     (:func:`skfem_peel.limits.run_estimate`)."""
     return limits.run_estimate(model.nelems, model.nnodes, model.npeel,
                                len(model.presc_dofs), increments, store)
+
+
+def require_memory(model, increments: int, store: str = "full") -> "limits.Estimate":
+    """The :func:`run_estimate`; a :class:`SceneError` with it when the run
+    cannot fit in memory (:func:`skfem_peel.limits.require`)."""
+    est = run_estimate(model, increments, store)
+    limits.require(est, f"a run of {increments:,} increments (store={store!r})",
+                   "use fewer increments" + (" or store='history'"
+                                             if store == "full" else ""))
+    return est

@@ -126,13 +126,10 @@ class RunDirectory:
         self._last_flush = time.perf_counter()
 
     def _status(self, status, **fields):
-        files = {"history": "history.csv"}
-        if self.files:
-            files["series"] = f"{self.prefix}.pvd"
         write_status(self.out / "status.json", **dict(
             self.base, status=status, pid=os.getpid(),
             updated=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            elapsed_seconds=time.perf_counter() - self.t0, files=files,
+            elapsed_seconds=time.perf_counter() - self.t0, files=self._files(),
             **({"previous_run": "previous/"} if self.previous else {}), **fields))
 
     # -- at the end -------------------------------------------------------------------
