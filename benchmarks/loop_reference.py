@@ -3,7 +3,7 @@
 This is the baseline of the speed-up study (issue #5): what a direct,
 readable transcription of the paper does.  It is written from the paper
 (eqs. 1-26) and does NOT use skfem_peel's kernels; it only reads the input
-data of a compiled :class:`skfem_peel.scene.Model` (node positions,
+data of a compiled :class:`skfem_peel.model.Model` (node positions,
 connectivity, material, peel fronts, prescribed and free DOFs).
 
 Table 1, per increment:

@@ -61,8 +61,8 @@ def scaling(quick):
                    timeout=2400)
         cfg["path_levels"] = [3, 4, 5, 6, 7]
     cfg.update(du=0.1, j_total=1.0, backends=["qdldl", "superlu"])
-    from linsolve_probe import have_qdldl
-    if not have_qdldl():
+    from skfem_peel.linsolve import _have_qdldl
+    if not _have_qdldl():
         cfg["backends"] = ["superlu"]
     script = HERE / "scaling.py"
 
@@ -104,105 +104,6 @@ def scaling(quick):
     return out
 
 
-# --- observations (from the numbers of this run) ---------------------------------------
-
-def observations(res):
-    import report
-    obs = []
-    sc = res.get("scaling")
-    if sc:
-        for b, proto in (("qdldl", "onset"), ("superlu", "onset"), ("qdldl", "peeling"),
-                         ("superlu", "peeling")):
-            rows = report._ok_runs(sc, b, proto)
-            if not rows:
-                continue
-            big = rows[-1]
-            mr = big["median_run"]
-            sp_ = mr["split_per_iteration"]
-            tot = sum(sp_.values())
-            parts = ", ".join(f"{report.PART_LABEL[k]} {100 * sp_[k] / tot:.0f} %"
-                              for k in report.PARTS)
-            obs.append(f"Where an iteration's time goes at N = {big['members']:,} "
-                       f"({b}, {proto} window): {parts}.  {mr['calls'].get('Problem.evaluate', 0)} "
-                       f"evaluations (return map + forces) for {mr['iterations']} iterations "
-                       f"({mr['linear_calls']} linear solves, {mr['fallbacks']} SuperLU "
-                       "fallbacks).")
-            el = [d for d in mr["increments_detail"] if d["peeling"] == 0]
-            pe = [d for d in mr["increments_detail"] if d["peeling"] > 0]
-            if el and pe and proto == "peeling":
-                def per_it(ds):
-                    its = sum(d["iterations"] for d in ds)
-                    return sum(d["time"] for d in ds) / max(its, 1), its
-                te, ie = per_it(el)
-                tp, ip = per_it(pe)
-                obs.append(f"Per-iteration cost by phase at N = {big['members']:,} ({b}): "
-                           f"{te * 1e3:.0f} ms ({te / big['members'] * 1e9:.0f} ns/member) "
-                           f"in the increments before any leaf peels ({ie} iterations) and "
-                           f"{tp * 1e3:.0f} ms ({tp / big['members'] * 1e9:.0f} ns/member) "
-                           f"once leaves peel ({ip} iterations)"
-                           + (": moving fronts make the paper's tangent non-symmetric "
-                              "(eq. 26); the QDLDL path then factors the symmetric part and "
-                              "runs GMRES, and tangents that are not positive definite are "
-                              "refactored by SuperLU." if tp > 1.2 * te else
-                              ": about the same."))
-        for b in ("qdldl", "superlu"):
-            rows = report._ok_runs(sc, b, "onset")
-            if rows:
-                picks = [r for r in rows if 1e4 <= r["members"] < 1e5][:1] + rows[-1:]
-                for big in picks:
-                    mr = big["median_run"]
-                    per = []
-                    for fn in ("member_state", "internal_forces", "tangent_blocks",
-                               "Pattern.assemble", "Tangent.gather", "return_map",
-                               "linear_solve"):
-                        c = mr["calls"].get(fn, 0)
-                        if c:
-                            per.append(f"`{fn}` "
-                                       f"{mr['times'][fn] / c / big['members'] * 1e9:.0f}")
-                    obs.append(f"Cost of one call, ns per member, N = {big['members']:,}, {b} "
-                               "(onset window): " + ", ".join(per) + f"; one-time setup "
-                               f"(`Problem`: sparsity pattern, ...) {mr['setup']:.2f} s, "
-                               f"scene build + compile {big['t_build'] + big['t_compile']:.1f} "
-                               f"s; peak RSS {big['rss_peak_mb']:.0f} MB.")
-                break
-        if sc.get("path"):
-            p = sorted([r for r in sc["path"] if "error" not in r], key=lambda r: r["members"])
-            if p:
-                its = [(r["members"], r["median_run"]["iterations"]) for r in p]
-                obs.append("Newton iterations for the 20-increment path grow with N: "
-                           + ", ".join(f"{i} at N = {n:,}" for n, i in its)
-                           + ".  What limits the count and what was tried against it: "
-                           "docs/solver.md, 'Many fronts starting together'; the count "
-                           "side by side with the previous solver: section 4.")
-    spd = res.get("speedup")
-    if spd:
-        for p in spd.get("profile", []):
-            sh = p["share"]
-            if sh["return_map"] > 0.5 and p["rm_maxiter_hits"]:
-                obs.append(f"{p['scene']}: {100 * sh['return_map']:.0f} % of skfem_peel's "
-                           f"time is the return map, {p['rm_inner_per_call']:.1f} inner "
-                           f"iterations per call on average and {p['rm_maxiter_hits']} of "
-                           f"{p['rm_calls']} calls running into maxiter = 200: the local "
-                           "Newton's stopping test does not fire (see the profiling notes).")
-            elif sh["return_map"] > 0.4:
-                per_call = sh["return_map"] * p["total"] / max(p["rm_calls"], 1)
-                obs.append(f"{p['scene']}: {100 * sh['return_map']:.0f} % of skfem_peel's "
-                           f"time is the return map ({p['rm_inner_per_call']:.1f} inner "
-                           f"iterations per call, {per_call * 1e6:.0f} us per call): on a "
-                           "scene this small every vectorized NumPy call costs its fixed "
-                           "overhead of a few microseconds, more than the arithmetic.")
-    if spd:
-        tiny = [r for r in spd["rows"] if r["members"] < 100]
-        if tiny:
-            obs.append("On the tiny scenes (" + ", ".join(
-                f"{r['scene']}: x{r['speedup_auto']:.1f}" for r in tiny) + ") "
-                "vectorization buys little or nothing: with a handful of members skfem_peel's per-increment fixed costs "
-                "(array set-up, line search copies, bookkeeping, the QDLDL/SuperLU "
-                "machinery) dominate; the speed-up grows with N to the values of the "
-                "hierarchies.")
-    return obs
-
-
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -219,7 +120,6 @@ def main(argv=None):
     if a.report_only:
         import report
         res = json.loads((out / "results.json").read_text())
-        res["observations"] = observations(res)
         md, figs = report.write(res, out, a.dpi)
         log(f"wrote {md} and {len(figs)} figures")
         return
@@ -242,7 +142,6 @@ def main(argv=None):
         log("3. speed-up against the per-element loop")
         res["speedup"] = speedup.run(a.quick, log)
     res["wall_time"] = time.perf_counter() - t_start
-    res["observations"] = observations(res)
     (out / "results.json").write_text(json.dumps(res, indent=1, default=float))
     import report
     md, figs = report.write(res, out, a.dpi)

@@ -78,7 +78,7 @@ def _fixed_tree(sp, levels, branching, delta):
     sc, _ = hierarchy(levels, branching=branching, delta=delta)
     s2 = sp.Scene()
     s2.add_nodes(sc.X)
-    cols = sc._columns()
+    cols = sc.columns()
     peel = cols["end"] < 0
     s2.add_strips(cols["start"][~peel], cols["end"][~peel], E=cols["E"][~peel],
                   A=cols["A"][~peel])

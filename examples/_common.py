@@ -1,5 +1,5 @@
-"""Small helpers shared by the examples beyond the paper (argument parsing,
-figure saving); the paper's examples use ``_paper.py``."""
+"""Argument parsing shared by the examples beyond the paper; the paper's
+examples use ``_paper.py``, figures come from ``skfem_peel.plot``."""
 import argparse
 import os
 
@@ -11,22 +11,3 @@ def output_dir(name, doc, argv=None):
     out = ap.parse_args(argv).out
     os.makedirs(out, exist_ok=True)
     return out
-
-
-def figure(*args, **kw):
-    """A matplotlib figure on the Agg backend (no display needed)."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(*args, **kw)
-
-
-def save(fig, path):
-    """Lay out, write and close ``fig``."""
-    import matplotlib.pyplot as plt
-
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path

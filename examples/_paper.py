@@ -2,9 +2,9 @@
 
 Imported by ``double_peel.py``, ``staple_pin.py`` and
 ``random_orientation.py`` (and by ``tests/test_paper.py``).  Makes the
-package importable from a source checkout, draws figures without pyplot and
-holds the measurements (pull force, peel onsets, kinks) the examples and the
-tests share.
+package importable from a source checkout, holds the PNG resolution
+(:data:`DPI`; the figures come from ``skfem_peel.plot``) and the measurements
+(pull force, peel onsets, kinks) the examples and the tests share.
 """
 import argparse
 import sys
@@ -119,24 +119,6 @@ def parser(name, doc, increments):
 def series(result, out_dir, name):
     """ParaView series ``<out_dir>/<name>/peel.pvd`` (all increments)."""
     return write_vtk(result, Path(out_dir) / name / "peel")
-
-
-def figure(nrows=1, ncols=1, size=(6.4, 4.4)):
-    """A matplotlib figure (no pyplot, no display) and its axes."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=size, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig, fig.subplots(nrows, ncols, squeeze=False)
-
-
-def save(fig, path, dpi=None):
-    """Write ``fig`` as PNG (at :data:`DPI` unless ``dpi``); returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=DPI if dpi is None else dpi)
-    return path
 
 
 def solve(scene, increments, **kw):

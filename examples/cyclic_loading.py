@@ -15,7 +15,8 @@ import sys
 import numpy as np
 
 import skfem_peel as sp
-from _common import figure, output_dir, save
+from _common import output_dir
+from skfem_peel.plot import figure, save
 
 
 def single_strip(increments=120):
@@ -41,7 +42,7 @@ def network(increments=120):
 
 
 def plot(runs, path):
-    fig, axes = figure(1, 2, figsize=(10, 4), dpi=90)
+    fig, axes = figure(1, 2, size=(10, 4), layout="tight")
     for ax, (title, res, node) in zip(axes, runs):
         u = res.displacement(node)
         d = u[-1] / np.linalg.norm(u[-1])
@@ -50,7 +51,7 @@ def plot(runs, path):
         ax.set_ylabel("force [N]")
         ax.set_title(title)
         ax.grid(alpha=0.3)
-    save(fig, path)
+    save(fig, path, dpi=90)
 
 
 def main(argv=None):

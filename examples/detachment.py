@@ -11,8 +11,9 @@ import sys
 
 
 import skfem_peel as sp
-from _common import figure, output_dir, save
+from _common import output_dir
 from skfem_peel.build import staple_pin
+from skfem_peel.plot import figure, save
 
 
 def run(increments=100):
@@ -23,7 +24,7 @@ def run(increments=100):
 def plot(res, info, path):
     u = res.displacement(info["loaded"])[:, 2]
     F = res.reaction(info["loaded"])[:, 2]
-    fig, ax = figure(figsize=(6, 4), dpi=90)
+    fig, ax = figure(size=(6, 4), layout="tight")
     ax.plot(u, F, "-", label="force")
     for e in res.detachments:
         ax.axvline(e["displacement"][2], color="r", lw=0.6, alpha=0.5)
@@ -31,7 +32,7 @@ def plot(res, info, path):
     ax.set_ylabel("force [N]")
     ax.set_title("staple pin, bonded length 5 mm: red = detachment events")
     ax.grid(alpha=0.3)
-    save(fig, path)
+    save(fig, path, dpi=90)
 
 
 def main(argv=None):

@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 
 import _paper  # noqa: E402
 from skfem_peel.build import double_peel  # noqa: E402
+from skfem_peel.plot import figure, save  # noqa: E402
 
 CASES = ("I", "II", "III")
 #: Displacement range of the Case III inset (the elastic branch, Fig. 7 inset).
@@ -57,7 +58,7 @@ def plot_case(r, path, inset=None):
     """Fig. 5-7 like: force (left) and peel angles (right) against the
     prescribed displacement; ``inset`` a fine run of the elastic branch."""
     theta_s, F_s = _paper.v_limit()
-    fig, ax = _paper.figure(1, 2, size=(9.0, 3.6))
+    fig, ax = figure(1, 2, size=(9.0, 3.6), squeeze=False)
     a, b = ax[0]
     u, case = r["u"], r["case"]
     a.plot(u, r["force"], "-", color="C0", lw=1.5, label="peel force |F|")
@@ -95,7 +96,7 @@ def plot_case(r, path, inset=None):
         x.grid(True, alpha=0.3)
         x.legend(fontsize=7, loc="upper left" if x is a and inset is not None else "best")
     fig.suptitle(f"Double peeling, Case {case} (Table 2 top)", fontsize=10)
-    return _paper.save(fig, path)
+    return save(fig, path, _paper.DPI)
 
 
 def main(argv=None):

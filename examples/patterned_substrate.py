@@ -10,8 +10,9 @@ import os
 import sys
 
 import skfem_peel as sp
-from _common import figure, output_dir, save
+from _common import output_dir
 from skfem_peel.adhesion import stripes
+from skfem_peel.plot import figure, save
 
 
 def run(increments=300):
@@ -24,7 +25,7 @@ def run(increments=300):
 
 
 def plot(res, j, path):
-    fig, (a1, a2) = figure(1, 2, figsize=(10, 4), dpi=90)
+    fig, (a1, a2) = figure(1, 2, size=(10, 4), layout="tight")
     u = res.displacement(j)[:, 2]
     a1.plot(u, res.reaction(j)[:, 2])
     a1.set_xlabel("displacement [mm]")
@@ -34,7 +35,7 @@ def plot(res, j, path):
     a2.set_ylabel("peel length l_p [mm] (stripes 2 mm weak / 2 mm strong)")
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
-    save(fig, path)
+    save(fig, path, dpi=90)
 
 
 def main(argv=None):

@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import _paper  # noqa: E402
 import staple_pin  # noqa: E402
+from skfem_peel.plot import figure, save  # noqa: E402
 
 READINGS = ("regular", "random", "random-peel")
 CONTRAST, SEED, SPREAD = 10, 0, 45.0
@@ -74,7 +75,7 @@ def compare(runs):
 
 def plot_fig12(runs, path, contrast=CONTRAST, seed=SEED):
     """Fig. 12 like: top regular vs random (BC I), bottom random BC I vs II."""
-    fig, ax = _paper.figure(2, 1, size=(6.4, 7.0))
+    fig, ax = figure(2, 1, size=(6.4, 7.0), squeeze=False)
     top, bot = ax[:, 0]
     style = {"regular": ("k", "-", 2.4), "random": ("C0", "-", 1.3),
              "random-peel": ("C3", "-", 1.3)}
@@ -98,12 +99,12 @@ def plot_fig12(runs, path, contrast=CONTRAST, seed=SEED):
         a.set_ylabel("pull force at J1 (N)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, loc="lower right")
-    return _paper.save(fig, path)
+    return save(fig, path, _paper.DPI)
 
 
 def plot_layout(runs, path, bc="I", at=50.0):
     """Top views at displacement ``at`` of the three structures, peeled red."""
-    fig, ax = _paper.figure(1, 3, size=(11.0, 3.6))
+    fig, ax = figure(1, 3, size=(11.0, 3.6), squeeze=False)
     for a, rd in zip(ax[0], READINGS):
         r = runs[rd, bc]
         inc = int(np.argmin(np.abs(r["u"] - at)))
@@ -116,7 +117,7 @@ def plot_layout(runs, path, bc="I", at=50.0):
         a.set_ylabel("y (mm)")
         a.set_aspect("equal", adjustable="datalim")
         a.grid(True, alpha=0.3)
-    return _paper.save(fig, path)
+    return save(fig, path, _paper.DPI)
 
 
 def seed_study(seeds=range(10), increments=100, contrast=CONTRAST, spread=SPREAD):

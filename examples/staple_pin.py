@@ -28,6 +28,7 @@ import numpy as np  # noqa: E402
 
 import _paper  # noqa: E402
 from skfem_peel.build import staple_pin  # noqa: E402
+from skfem_peel.plot import figure, save  # noqa: E402
 
 CONTRASTS = (1, 10, 100)
 BCS = ("I", "II")
@@ -97,7 +98,7 @@ def drops(runs):
 def plot_fig10(runs, path):
     """Fig. 10 like: top BC I for each contrast; bottom BC I vs BC II."""
     _, F_s = _paper.v_limit()
-    fig, ax = _paper.figure(2, 1, size=(6.4, 7.0))
+    fig, ax = figure(2, 1, size=(6.4, 7.0), squeeze=False)
     top, bot = ax[:, 0]
     for k in range(1, N_PAIRS + 1):
         for a in (top, bot):
@@ -119,7 +120,7 @@ def plot_fig10(runs, path):
         a.set_ylabel("pull force at J1 (N)")
         a.grid(True, alpha=0.3)
         a.legend(fontsize=7, loc="lower right", ncol=2 if a is bot else 1)
-    return _paper.save(fig, path)
+    return save(fig, path, _paper.DPI)
 
 
 def _snapshot(result, row):
@@ -148,8 +149,8 @@ def plot_fig11(runs, path, contrasts=(100, 1), bc="I", at=(10.0, 20.0, 35.0, 50.
                plans=(20.0, 50.0)):
     """Fig. 11 like: per contrast a side view (x-z) of the backbone at the
     displacements ``at`` and top views (x-y) at ``plans``, peeled parts red."""
-    fig, ax = _paper.figure(len(contrasts), 1 + len(plans),
-                            size=(4.0 * (1 + len(plans)), 3.2 * len(contrasts)))
+    fig, ax = figure(len(contrasts), 1 + len(plans), squeeze=False,
+                     size=(4.0 * (1 + len(plans)), 3.2 * len(contrasts)))
     for row, c in enumerate(contrasts):
         r = runs[c, bc]
         jn = r["info"]["junctions"]
@@ -174,7 +175,7 @@ def plot_fig11(runs, path, contrasts=(100, 1), bc="I", at=(10.0, 20.0, 35.0, 50.
             plan.set_ylabel("y (mm)  (red: peeled)")
         for a in ax[row]:
             a.grid(True, alpha=0.3)
-    return _paper.save(fig, path)
+    return save(fig, path, _paper.DPI)
 
 
 def render_3d(pvd, path, size=(640, 480)):

@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from skfem_peel.build import staple_pin
+from skfem_peel.plot import figure, save
 from skfem_peel.sweep import run_one, sweep, write_csv
 
 
@@ -31,11 +32,7 @@ def run(seeds=100, increments=50, executor=None):
 
 
 def plot(rows, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+    fig, ax = figure(size=(6, 4), layout="tight")
     done = [r["peak_force"] for r in rows if r["status"] == "completed"]
     bins = np.linspace(min(done) - 1e-3, max(done) + 1e-3, 40)
     for bc, color in (("I", "tab:blue"), ("II", "tab:orange")):
@@ -49,10 +46,7 @@ def plot(rows, path):
     ax.set_ylabel("runs")
     ax.set_title("Random-orientation staple pin, c = 10")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save(fig, path, dpi=100)
 
 
 def main(argv=None):

@@ -11,14 +11,13 @@ is met.  Outside the table the end values continue.
 import numpy as np
 
 from .errors import SceneError
+from .validate import pair_table
 
 
 class Profile:
     """Piecewise-linear, right-continuous ``J(s)`` from ``(s, J)`` pairs."""
 
     def __init__(self, table, what="J"):
-        from .scene import pair_table
-
         tab = pair_table(table, what, "the J profile", "(s, J)")
         if np.any(np.diff(tab[:, 0]) < 0):
             raise SceneError(f"{what}: the J profile's s values must not decrease")

@@ -3,6 +3,10 @@
 Every builder returns ``(scene, info)`` where ``info`` is a dict of the node
 and strip ids a user needs (the loaded node, junctions, laterals, ...).
 """
+from __future__ import annotations
+
+from typing import Optional, Sequence, Union
+
 import numpy as np
 
 from .scene import Scene
@@ -13,9 +17,15 @@ DOUBLE_PEEL_CASES = {"I": (90.0, 90.0, 50.0), "II": (0.0, 90.0, 50.0),
                      "III": (60.0, 45.0, 50.0 * np.sqrt(2.0))}
 
 
-def double_peel(case="I", E=3.0, J=0.01, A=1.0, b=1.0, arm_length=10.0,
-                theta=None, alpha=None, delta=None, segments=1):
+def double_peel(case: str = "I", E: float = 3.0, J: float = 0.01, A: float = 1.0,
+                b: float = 1.0, arm_length: float = 10.0, theta: Optional[float] = None,
+                alpha: Optional[float] = None, delta: Optional[float] = None,
+                segments: int = 1) -> tuple[Scene, dict]:
     """V-shaped double peeling (Fig. 4, Table 2 top).
+
+    >>> scene, info = double_peel("III")
+    >>> sorted(info), scene.n_strips
+    (['apex', 'arms', 'displacement'], 2)
 
     Two arms of length ``arm_length`` from the apex to fronts at
     ``x = -/+ arm_length cos(theta)`` peel outward along ``-/+ x``; the apex
@@ -39,7 +49,9 @@ def double_peel(case="I", E=3.0, J=0.01, A=1.0, b=1.0, arm_length=10.0,
     return scene, dict(apex=apex, arms=arms, displacement=np.array(U))
 
 
-def stalk(E_stalk=30.0, n_arms=3, E=3.0, A=1.0, b=1.0, J=0.01, pull=(10.0, 5.0, 40.0)):
+def stalk(E_stalk: float = 30.0, n_arms: int = 3, E: float = 3.0, A: float = 1.0,
+          b: float = 1.0, J: float = 0.01,
+          pull: Sequence[float] = (10.0, 5.0, 40.0)) -> tuple[Scene, dict]:
     """A stalk from a loaded point down to a free junction carrying ``n_arms``
     peeling arms of length 3 (unit width and thickness) at azimuths
     ``2.1 k``: the smallest network with a free junction.  ``E_stalk / E`` is
@@ -62,11 +74,13 @@ def _clean(v, eps=1e-12):
     return 0.0 if abs(v) < eps else float(v)
 
 
-def staple_pin(n_pairs=6, spacing=15.0, lateral_length=1.0, theta0=1.0,
-               alpha=90.0, delta=50.0, E_lateral=3.0, contrast=1.0, J=0.01,
-               A=1.0, b=1.0, A_backbone=None, bc="I", orientation="regular",
-               spread=45.0, seed=None, segments=1, backbone_segments=1,
-               bonded_length=None):
+def staple_pin(n_pairs: int = 6, spacing: float = 15.0, lateral_length: float = 1.0,
+               theta0: float = 1.0, alpha: float = 90.0, delta: float = 50.0,
+               E_lateral: float = 3.0, contrast: float = 1.0, J: float = 0.01,
+               A: float = 1.0, b: float = 1.0, A_backbone: Optional[float] = None,
+               bc: str = "I", orientation: str = "regular", spread: float = 45.0,
+               seed: Optional[int] = None, segments: int = 1, backbone_segments: int = 1,
+               bonded_length: Optional[float] = None) -> tuple[Scene, dict]:
     """Staple-pin anchorage (Sect. 4.2, Fig. 8-9), as read in the notes.
 
     A backbone runs along the substrate through junctions ``J1..Jn`` spaced
@@ -148,9 +162,12 @@ def _frame(a):
     return e1, np.cross(a.T, e1.T).T
 
 
-def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
-              cone=40.0, jitter=0.2, seed=0, E_root=30.0, E=3.0, E_leaf=3.0,
-              A=1.0, b=1.0, J=0.01, delta=None, pull=(0.0, 0.0, 1.0), leaves="peeling"):
+def hierarchy(levels: int = 3, branching: Union[int, Sequence[int]] = 3,
+              height: float = 20.0, root_length: float = 4.0, cone: float = 40.0,
+              jitter: float = 0.2, seed: int = 0, E_root: float = 30.0, E: float = 3.0,
+              E_leaf: float = 3.0, A: float = 1.0, b: float = 1.0, J: float = 0.01,
+              delta: Optional[float] = None, pull: Sequence[float] = (0.0, 0.0, 1.0),
+              leaves: str = "peeling") -> tuple[Scene, dict]:
     """A branched anchorage: a loaded root strip, ``levels`` of branching
     junctions, and peeling leaves (gecko-like hierarchies, spider anchorages).
     With ``leaves="fixed"`` the leaves end at fixed points on the substrate
@@ -180,7 +197,8 @@ def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
     if leaves not in ("peeling", "fixed"):
         raise ValueError(f"leaves must be 'peeling' or 'fixed', got {leaves!r}")
     rng = np.random.default_rng(seed)
-    br = [branching] * (levels + 1) if np.ndim(branching) == 0 else list(branching)
+    br = ([int(branching)] * (levels + 1) if isinstance(branching, (int, np.integer))
+          else [int(v) for v in branching])
     if len(br) != levels + 1:
         raise ValueError(f"branching needs {levels + 1} entries (one per level and "
                          f"the leaves), got {len(br)}")
@@ -228,6 +246,6 @@ def hierarchy(levels=3, branching=3, height=20.0, root_length=4.0,
         out = d * np.array([[1.0], [1.0], [0.0]])
         out /= np.linalg.norm(out, axis=0)
         ids = scene.add_peeling_strips(parents[par], fronts, out, E=E_leaf, A=A, b=b, J=J)
-    pull = np.asarray(pull, float) / np.linalg.norm(pull)
-    scene.prescribe(root, (height if delta is None else delta) * pull)
+    pull_dir = np.asarray(pull, float) / np.linalg.norm(pull)
+    scene.prescribe(root, list((height if delta is None else delta) * pull_dir))
     return scene, dict(loaded=root, leaves=ids, n_members=scene.n_strips)

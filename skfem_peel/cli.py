@@ -36,9 +36,8 @@ class Progress:
     fronts are peeling (nothing when quiet or tqdm is missing)."""
 
     def __init__(self, model, total, quiet=False, adaptive=False):
-        from .history import load_node
 
-        self.node, self.npeel, self.bar = load_node(model), model.npeel, None
+        self.node, self.npeel, self.bar = model.load_node(), model.npeel, None
         self.adaptive, self.t_end = adaptive, model.t_end
         if adaptive:
             total = 1000                 # per mille of the load path
@@ -65,7 +64,7 @@ class Progress:
                                  f"{k}/{self.npeel}, Newton iterations {stats.iterations}",
                                  refresh=False)
         if self.adaptive:                # adaptive increments: progress in t
-            self.bar.update(round(1000 * state.t / self.t_end) - self.bar.n)
+            self.bar.update(round(1000 * state.tau / self.t_end) - self.bar.n)
         else:
             self.bar.update(increment - self.bar.n)
 
@@ -288,14 +287,13 @@ def _fits(model, solver):
 
 
 def cmd_check(args):
-    from .history import load_node
 
     scene, settings = _load(args.scene)
     m = scene.compile()
     est = _fits(m, settings["solver"])
     print(f"{args.scene}: ok: {len(scene.nodes)} nodes, {len(scene.strips)} strips "
           f"({m.npeel} peeling), {m.nelems} elements, {m.presc_dofs.size} prescribed "
-          f"components, load point {m.describe_node(load_node(m))}, "
+          f"components, load point {m.describe_node(m.load_node())}, "
           f"{settings['solver']['increments']} increments; memory about "
           f"{est.describe()}")
     return EXIT_OK

@@ -3,6 +3,7 @@
 Every error names the offending item (node, strip, key) so that a user can find
 it in the scene without reading a traceback.
 """
+from typing import Any
 
 
 class SceneError(ValueError):
@@ -18,6 +19,7 @@ class SolveError(RuntimeError):
     records it in the result's ``status``/``message``."""
 
     status = "failed"
+    stats: Any = None      # the costs of the failed attempt (iterate.Stats), if known
 
     def __init__(self, message, status=None):
         super().__init__(message)

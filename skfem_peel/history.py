@@ -1,8 +1,9 @@
 """Load-path history on disk: ``history.csv`` (one row per stored increment)
 and ``status.json`` (how a run ended).  See ``docs/output.md`` for the columns.
 
-Also the helpers that pick out prescribed nodes and the load point, shared by
-the VTK writer, the plots and the command line.
+Also the column labels made from node and strip names.  Physics helpers live
+elsewhere: nodal forces in :class:`~skfem_peel.result.Result`, prescribed
+nodes and the load point on :class:`~skfem_peel.model.Model`.
 """
 import csv
 import json
@@ -12,28 +13,14 @@ from pathlib import Path
 
 import numpy as np
 
+from .result import DETACHED, ELASTIC, PEELING
+
 logger = logging.getLogger(__name__)
 
 #: Trailing per-increment columns of ``history.csv`` after the node and strip ones.
 STAT_COLUMNS = ("n_peeling", "n_slack", "n_detached", "n_mechanism_nodes",
                 "n_contact_nodes", "newton_iterations", "factorizations", "residual",
                 "cutbacks")
-
-
-def prescribed_nodes(model):
-    """Mesh nodes with at least one prescribed component, ascending."""
-    return np.nonzero(np.isin(model.dof, model.presc_dofs).any(axis=0))[0]
-
-
-def load_node(model):
-    """The load point: the first node with a non-zero prescribed displacement
-    (the first prescribed node if every prescribed displacement is zero)."""
-    node_of = np.empty(model.dof.size, dtype=np.int64)
-    node_of[model.dof] = np.broadcast_to(np.arange(model.nnodes), model.dof.shape)
-    moving = node_of[model.presc_dofs[model.presc_u != 0]]
-    if moving.size:
-        return int(moving.min())
-    return int(prescribed_nodes(model)[0])
 
 
 def _unique(labels):
@@ -70,32 +57,15 @@ def strip_labels(model, strips):
                     else f"strip{s}" for s in strips])
 
 
-def nodal_forces(model, positions, axial_force):
-    """Internal force (= force needed to hold each node) from stored member
-    fields, ``(k, 3, nnodes)`` for ``positions (k, 3, nnodes)`` and
-    ``axial_force (k, nelems)``: ``-N n`` at element starts, ``+N n`` at ends."""
-    from scipy.sparse import csr_matrix
-
-    t = model.t
-    d = positions[:, :, t[1]] - positions[:, :, t[0]]
-    fn = axial_force[:, None, :] * d / np.sqrt(np.einsum('kij,kij->kj', d, d))[:, None, :]
-    ne, nn = model.nelems, model.nnodes
-    B = csr_matrix((np.concatenate((np.ones(ne), -np.ones(ne))),
-                    (np.tile(np.arange(ne), 2), np.concatenate((t[1], t[0])))),
-                   shape=(ne, nn))
-    k = positions.shape[0]
-    return np.asarray(fn.reshape(k * 3, ne) @ B).reshape(k, 3, nn)
-
-
 def prescribed_data(result):
     """Displacements and reactions of the prescribed nodes:
     ``(nodes, u, R)`` with ``u, R`` shaped ``(n+1, 3, len(nodes))``."""
     m = result.model
-    nodes = prescribed_nodes(m)
+    nodes = m.prescribed_nodes()
     if getattr(result, "store", "full") == "full":
         x = result.positions
         u = x[:, :, nodes] - m.X[:, nodes]
-        R = nodal_forces(m, x, result.axial_force)[:, :, nodes]
+        R = result.nodal_forces()[:, :, nodes]
     else:  # history-only results keep prescribed-node data; one call per node
         u = np.stack([result.displacement(n) for n in nodes], axis=2)
         R = np.stack([result.reaction(n) for n in nodes], axis=2)
@@ -108,7 +78,7 @@ def history_table(result):
     nodes, u, R = prescribed_data(result)
     labels = node_labels(m, nodes)
     names = ["increment", "t"]
-    cols = [np.arange(result.n_increments + 1, dtype=float) + getattr(result, "first_row", 0),
+    cols = [np.arange(result.n_increments + 1, dtype=float) + result.first_row,
             result.t]
     for j, lab in enumerate(labels):
         names += [f"{lab}_u_{c}" for c in "xyz"] + [f"{lab}_R_{c}" for c in "xyz"]
@@ -117,15 +87,15 @@ def history_table(result):
     plabels = strip_labels(m, m.peel_strip)
     names += [f"{lab}_l_p" for lab in plabels]
     cols += list(lp.T)
-    # state code of each peeling strip (0 elastic, 1 peeling, 2 slack, 3 detached)
+    # state code of each peeling strip (result.STATE_NAMES)
     if result.store == "full":
         pstate = result.element_state[:, m.peel_elem]
         n_slack = result.slack.sum(axis=1)
     else:
-        pstate = np.where(result.detached, 3, 0)
+        pstate = np.where(result.detached, DETACHED, ELASTIC)
         adv = np.zeros_like(lp, dtype=bool)
         adv[1:] = lp[1:] > lp[:-1]
-        pstate = np.where(adv & ~result.detached, 1, pstate)
+        pstate = np.where(adv & ~result.detached, PEELING, pstate)
         n_slack = np.full(lp.shape[0], np.nan)
     names += [f"{lab}_state" for lab in plabels]
     cols += list(pstate.T.astype(float))

@@ -89,11 +89,24 @@ class MeshLine3D(MeshLine1):
 
     ``doflocs`` is ``(3, nnodes)``, ``t`` is ``(2, nelems)``; element node
     order is kept (``t[0]`` is the start node, ``t[1]`` the end node).
+
+    Examples
+    --------
+    Two segments in 3-D; scikit-fem integrates along them:
+
+    >>> import numpy as np
+    >>> from skfem import Basis, ElementLineP1, Functional, asm
+    >>> m = MeshLine3D(np.array([[0.0, 3.0, 3.0], [0.0, 4.0, 4.0], [0.0, 0.0, 2.0]]),
+    ...                np.array([[0, 1], [1, 2]]))
+    >>> m.lengths().tolist()
+    [5.0, 2.0]
+    >>> float(asm(Functional(lambda w: 1.0 + 0.0 * w.x[0]), Basis(m, ElementLineP1())))
+    7.0
     """
 
     sort_t: bool = False
 
-    def __post_init__(self):
+    def __post_init__(self) -> None:
         super().__post_init__()
         if self.doflocs.shape[0] != 3:
             raise ValueError("MeshLine3D needs points shaped (3, nnodes), got "
@@ -104,11 +117,11 @@ class MeshLine3D(MeshLine1):
             self._cached_mapping = MappingLine3D(self)
         return self._cached_mapping
 
-    def param(self):
+    def param(self) -> float:
         """Length of the longest element."""
         return float(np.max(self.lengths()))
 
-    def lengths(self):
+    def lengths(self) -> np.ndarray:
         """Element lengths, shape ``(nelems,)``."""
         d = self.p[:, self.t[1]] - self.p[:, self.t[0]]
         return np.sqrt(np.sum(d ** 2, axis=0))
@@ -126,14 +139,14 @@ class MeshLine3D(MeshLine1):
                                   "are not defined")
 
     @classmethod
-    def load(cls, filename, **kwargs):
+    def load(cls, filename, **kwargs) -> "MeshLine3D":
         """Read the points and 'line' cells of any file meshio can read."""
         from .vtk import read_mesh
 
         return cls.from_meshio(read_mesh(filename, **kwargs), str(filename))
 
     @classmethod
-    def from_meshio(cls, m, what: str = "mesh"):
+    def from_meshio(cls, m, what: str = "mesh") -> "MeshLine3D":
         """The points (padded to 3-D) and 'line' cells of a ``meshio.Mesh``."""
         lines = [c.data for c in m.cells if c.type == "line"]
         if not lines:

@@ -109,7 +109,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
     it = iterate(problem, state, x, stats)
     if x0 is None and state.velocity is not None and problem.pattern is not None:
         # (every junction prescribed: the predictor is the same configuration)
-        xp = state.x + state.velocity * (tau - state.t)
+        xp = state.x + state.velocity * (tau - state.tau)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
         if itp.finite() and (not it.finite() or merit.better(it, itp)):
@@ -125,7 +125,7 @@ def _worst(problem: Problem, r: np.ndarray) -> str:
 
 def _converged_state(state, tau, it):
     it.ev.contact_nodes = it.ev.problem.c_nodes[it.on]
-    return state.copy(t=tau, x=it.x, l_p=it.ev.l_p, slack=it.ev.slack.copy())
+    return state.copy(tau=tau, x=it.x, l_p=it.ev.l_p, slack=it.ev.slack.copy())
 
 
 def newton(problem: Problem, state: State, tau: float, cfg: Settings, merit_name: str,

@@ -1,11 +1,19 @@
-"""Plots of a run's ``history.csv`` (matplotlib, imported only here, no pyplot:
-works without a display).
+"""Plots of a run's ``history.csv`` and the figure helpers the examples and
+the benchmarks share (matplotlib, imported only when a figure is made, no
+pyplot: works without a display).
 
 ``force-displacement.png``: reaction magnitude ``|R|`` against displacement
 magnitude ``|u|`` of every prescribed node that moves; ``peel-lengths.png``:
 every ``l_p`` against ``|u|`` of the load point.
+
+:func:`figure` makes a figure on the Agg canvas and its axes, :func:`save`
+writes it atomically.
 """
+import os
+import sys
+import uuid
 from pathlib import Path
+from typing import Any, Literal, Optional, Tuple, Union
 
 import numpy as np
 
@@ -29,13 +37,38 @@ def _magnitude(hist, lab, q):
     return np.sqrt(sum(hist[f"{lab}_{q}_{c}"] ** 2 for c in "xyz"))
 
 
-def _figure(size=(6.4, 4.4)):
+def figure(nrows: int = 1, ncols: int = 1, size: Tuple[float, float] = (6.4, 4.4),
+           layout: Optional[Literal["constrained", "compressed", "tight"]] = "constrained",
+           **subplots: Any) -> Tuple[Any, Any]:
+    """``(fig, axes)``: a matplotlib figure of ``size`` inches drawn on the Agg
+    canvas (no pyplot, no display; matplotlib is imported here, on first use)
+    and ``fig.subplots(nrows, ncols, **subplots)`` (``squeeze``, ``sharey``,
+    ...); ``layout``: matplotlib's layout engine, or ``None``."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size, layout="constrained")
+    fig = Figure(figsize=size, layout=layout)
     FigureCanvasAgg(fig)
-    return fig
+    return fig, fig.subplots(nrows, ncols, **subplots)
+
+
+def save(fig: Any, path: Union[str, Path], dpi: Optional[float] = None) -> Path:
+    """Write ``fig`` to ``path`` (format from its suffix; ``dpi`` default: the
+    figure's) and close it; returns the path as a ``Path``.  Atomic: the
+    figure goes to a temporary file in the same folder (created if missing),
+    which then replaces ``path``, so a reader never sees half a PNG."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}-{uuid.uuid4().hex[:8]}.tmp")
+    try:
+        with open(tmp, "xb") as fh:
+            fig.savefig(fh, format=path.suffix[1:] or None, dpi=dpi)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)            # only there if writing failed
+        if "matplotlib.pyplot" in sys.modules:  # a pyplot figure: release it
+            sys.modules["matplotlib.pyplot"].close(fig)
+    return path
 
 
 def plot_history(source, out_dir=None, dpi=150, units=None):
@@ -59,8 +92,7 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
             f"{int(hist['increment'][-1])}") if stopped else ""
 
     nodes = _moving_nodes(hist)
-    fig = _figure()
-    ax = fig.add_subplot()
+    fig, ax = figure()
     for lab in nodes:
         ax.plot(_magnitude(hist, lab, "u"), _magnitude(hist, lab, "R"),
                 ".-", ms=3, lw=1.2, label=lab)
@@ -73,13 +105,11 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
         ax.legend(title="node")
     ax.set_title("\n".join(s for s in (title, note) if s) or "force–displacement",
                  fontsize=10)
-    paths = [out_dir / "force-displacement.png"]
-    fig.savefig(paths[0], dpi=dpi)
+    paths = [save(fig, out_dir / "force-displacement.png", dpi)]
 
     lp_cols = [c for c in hist if c.endswith("_l_p")]
     if lp_cols:
-        fig = _figure()
-        ax = fig.add_subplot()
+        fig, ax = figure()
         u = _magnitude(hist, nodes[0], "u")
         if len(lp_cols) <= MAX_CURVES:
             for c in lp_cols:
@@ -100,6 +130,5 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
             ax.legend(title="strip" if len(lp_cols) <= 12 else None, fontsize=8)
         ax.set_title("\n".join(s for s in (title, note) if s) or "peel lengths",
                      fontsize=10)
-        paths.append(out_dir / "peel-lengths.png")
-        fig.savefig(paths[1], dpi=dpi)
+        paths.append(save(fig, out_dir / "peel-lengths.png", dpi))
     return paths

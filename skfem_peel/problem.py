@@ -1,7 +1,7 @@
 """The discrete problem of one solve: evaluation, energy, residual and tangent.
 
 A :class:`Problem` holds what a solve precomputes once for a compiled
-:class:`~skfem_peel.scene.Model` (axial stiffnesses, the sparsity pattern of
+:class:`~skfem_peel.model.Model` (axial stiffnesses, the sparsity pattern of
 the reduced tangent, the free DOFs, the scales of the convergence test) and
 evaluates a configuration: the return map at frozen junctions (eqs. 17-22),
 the fronts moved along ``n_p`` (eq. 1), the member state and the internal
@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from .assembly import Pattern, Tangent
-from .element import internal_forces, member_state, peel_tangent_correction, tangent_blocks
+from .truss import MemberState, internal_forces, member_state, peel_tangent_correction, tangent_blocks
 from .linsolve import LinearSolver
 from .peel import criterion, return_map
 
@@ -39,7 +39,7 @@ EPS = float(np.finfo(float).eps)
 class State:
     """A converged configuration and the history it carries: the one place
     state lives between increments."""
-    t: float                 # load-path parameter
+    tau: float               # load-path parameter (the scene file's t)
     x: np.ndarray            # (3, nnodes) current positions (fronts included)
     l_p: np.ndarray          # (npeel,) peel lengths
     detached: np.ndarray     # (npeel,) strips that have come off completely
@@ -47,7 +47,7 @@ class State:
     velocity: Optional[np.ndarray] = None  # dx/dt over the last increment (predictor)
 
     def copy(self, **kw) -> "State":
-        new = State(self.t, self.x.copy(), self.l_p.copy(), self.detached.copy(),
+        new = State(self.tau, self.x.copy(), self.l_p.copy(), self.detached.copy(),
                     self.slack.copy(), self.velocity)
         for k, v in kw.items():
             setattr(new, k, v)
@@ -64,16 +64,16 @@ class Evaluation:
     l_p: np.ndarray          # (npeel,) peel lengths after the return map
     active: np.ndarray       # (npeel,) trial phi > 0 in this step
     moving: np.ndarray       # (npeel,) active and not pinned: eq. 26 applies
-    ms: dict                 # member_state of every element (+ "slack" mask)
+    ms: MemberState          # state of every element (read-only)
     R: np.ndarray            # (3, nnodes) internal forces
     problem: "Problem"
     detached: np.ndarray     # (npeel,) strips off the substrate
-    contact_nodes: np.ndarray = None   # free nodes resting on the substrate (contact)
+    contact_nodes: Optional[np.ndarray] = None   # free nodes resting on the substrate (contact)
 
     @property
     def slack(self) -> np.ndarray:
         """Members shorter than stress-free (they carry nothing)."""
-        return self.ms["slack"]
+        return self.ms.slack
 
     @property
     def phi(self) -> np.ndarray:
@@ -82,11 +82,11 @@ class Evaluation:
         if getattr(self, "_phi", None) is None:
             pb, m = self.problem, self.problem.model
             pe = m.peel_elem
-            frozen = self.detached | self.ms["slack"][pe]
-            c = np.einsum('ij,ij->j', m.n_p, self.ms["n"][:, pe])
+            frozen = self.detached | self.ms.slack[pe]
+            c = np.einsum('ij,ij->j', m.n_p, self.ms.n[:, pe])
             Jb, _ = m.adhesion.Jb(pb.all_p, self.l_p)
             with np.errstate(all="ignore"):
-                phi = pb.phi_fn(self.ms["lam_e"][pe], c, pb.EA_p, Jb)[0]
+                phi = pb.phi_fn(self.ms.lambda_e[pe], c, pb.EA_p, Jb)[0]
             self._phi = np.where(frozen, 0.0, phi)
         return self._phi
 
@@ -196,16 +196,8 @@ class Problem:
         if detached.any():
             off = np.zeros(m.nelems, bool)
             off[m.peel_elem[detached]] = True
-        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, off)
-        slack = ms["lam_e"] < 1.0                         # tension only, in the law
-        if off is not None:
-            slack &= ~off
-        ms["N"][slack] = 0.0
-        ms["dN_dl"][slack] = 0.0
-        if off is not None:
-            ms["lam_e"][off] = 1.0                        # unstressed, hanging free
-        ms["slack"] = slack
-        R = internal_forces(ms, m.t, m.nnodes)
+        ms = member_state(x, m.t, m.l0, self.EA, lp_elem, off)   # tension only, in the law
+        R = internal_forces(ms.N, ms.n, m.t, m.nnodes)
         return Evaluation(l_p, active, moving, ms, R, self, detached)
 
     def energy(self, ev: Evaluation):
@@ -213,10 +205,8 @@ class Problem:
         slack or detached) and adhesion energy ``b int_0^l_p J ds`` of every
         peeling strip: the incremental potential is their sum (up to a
         constant).  Detached members have ``lambda_e = 1``: no energy."""
-        ms = ev.ms
         with np.errstate(divide="ignore", invalid="ignore"):
-            W = 0.5 * self.EA * ms["l_star"] * np.log(ms["lam_e"]) ** 2
-        W[ms["slack"]] = 0.0
+            W = ev.ms.energy(self.EA)
         return W, self.model.adhesion.energy(ev.l_p)
 
     def residual(self, ev: Evaluation) -> np.ndarray:
@@ -275,9 +265,7 @@ class Problem:
         m = self.model
         ms = ev.ms
         if taut is not None and len(taut):
-            ms = dict(ms, dN_dl=ms["dN_dl"].copy(), N=ms["N"].copy())
-            ms["dN_dl"][taut] = self.EA[taut] / ms["l_star"][taut]
-            ms["N"][taut] = self.anticipated_force(ev, taut)
+            ms = ms.taut(taut, self.EA, self.anticipated_force(ev, taut))
         k = tangent_blocks(ms, self.N_floor)
         corr, nodes = None, None
         idx = np.nonzero(ev.moving)[0]
@@ -289,6 +277,7 @@ class Problem:
                                            self.l0_p[idx], ev.l_p[idx], self.EA_p[idx], Jb,
                                            dJb, self.phi_fn, np.arange(idx.size))
         symmetric = corr is None or self.formulation == "consistent"
+        assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble(k, corr, nodes, symmetric)
 
     def second_order_forces(self, ev: Evaluation, du: np.ndarray, taut=None) -> np.ndarray:
@@ -302,15 +291,15 @@ class Problem:
         D = np.zeros((3, m.nnodes))
         D[self.free_comp, self.free_node] = du
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
-        along = np.einsum('ij,ij->j', rel, ms["n"])
-        dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms["l"]
-        k = ms["dN_dl"]
+        along = np.einsum('ij,ij->j', rel, ms.n)
+        dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l
+        k = ms.dN_dl
         if taut is not None and len(taut):
             k = k.copy()
-            k[taut] = self.EA[taut] / ms["l_star"][taut]
+            k[taut] = self.EA[taut] / ms.l_star[taut]
         F = k * dl2
         F[m.peel_elem[ev.moving]] = 0.0
-        return internal_forces(dict(N=F, n=ms["n"]), m.t, m.nnodes)[self.free_comp,
+        return internal_forces(F, ms.n, m.t, m.nnodes)[self.free_comp,
                                                                   self.free_node]
 
     def anticipated_force(self, ev: Evaluation, members) -> np.ndarray:
@@ -318,7 +307,7 @@ class Problem:
         the out-of-balance force at their free ends along them (a slack
         member's own force is zero, so ``R`` there is the rest's)."""
         m = self.model
-        n = ev.ms["n"][:, members]
+        n = ev.ms.n[:, members]
         full = self._fully_free
         Ns = np.where(full[m.t[0, members]],
                       np.einsum('ij,ij->j', ev.R[:, m.t[0, members]], n), 0.0)
@@ -333,9 +322,9 @@ class Problem:
         m = self.model
         ms = ev.ms
         F = np.zeros(m.nelems)
-        F[members] = self.EA[members] / ms["l_star"][members] * (
-            ms["l"][members] - ms["l_star"][members])
-        return internal_forces(dict(N=F, n=ms["n"]), m.t, m.nnodes)[self.free_comp,
+        F[members] = self.EA[members] / ms.l_star[members] * (
+            ms.l[members] - ms.l_star[members])
+        return internal_forces(F, ms.n, m.t, m.nnodes)[self.free_comp,
                                                                   self.free_node]
 
     def place_prescribed(self, x: np.ndarray, tau: float) -> None:
@@ -353,7 +342,7 @@ class Problem:
     # -- scales of the convergence test ---------------------------------------
     def force_scale(self, ev: Evaluation) -> float:
         """The largest member force: the scale of a relative tolerance."""
-        return float(np.max(np.abs(ev.ms["N"]), initial=0.0))
+        return float(np.max(np.abs(ev.ms.N), initial=0.0))
 
     def roundoff(self, x: np.ndarray, ev: Evaluation) -> float:
         """Round-off level of ``||R_free||``.
@@ -365,7 +354,7 @@ class Problem:
         m = self.model
         xa = np.max(np.abs(x), axis=0)
         xs = np.maximum(xa[m.t[0]], xa[m.t[1]])
-        f = np.abs(ev.ms["N"]) + self.EA / ev.ms["l_star"] * xs
+        f = np.abs(ev.ms.N) + self.EA / ev.ms.l_star * xs
         return EPS * float(np.sqrt(2.0 * np.dot(f, f)))
 
     # -- checks of a converged state ------------------------------------------
@@ -376,7 +365,7 @@ class Problem:
     def mechanism_nodes(self, ev: Evaluation) -> np.ndarray:
         """Free nodes that no loaded member holds (only slack/detached/unloaded)."""
         m = self.model
-        taut = (ev.ms["N"] > self.N_floor).astype(float)
+        taut = (ev.ms.N > self.N_floor).astype(float)
         held = (np.bincount(m.t[0], taut, minlength=m.nnodes)
                 + np.bincount(m.t[1], taut, minlength=m.nnodes))
         return self.free_nodes[held[self.free_nodes] == 0]
@@ -400,9 +389,9 @@ class Problem:
         tolerance) is an unloaded member at its rest length, not compression
         (a node held by nothing else in that direction sits anywhere in a
         band of that width)."""
-        lam = ev.ms["lam_e"]
+        lam = ev.ms.lambda_e
         with np.errstate(divide="ignore", invalid="ignore"):
-            N = np.where(ev.ms["slack"], self.EA * np.log(lam) / lam, 0.0)
+            N = np.where(ev.ms.slack, self.EA * np.log(lam) / lam, 0.0)
         el = int(np.argmin(N)) if N.size else 0
         if N.size and N[el] < -max(tol, 1e-3 * self.force_scale(ev)):
             return el

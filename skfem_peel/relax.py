@@ -14,7 +14,7 @@ convergence, only save it iterations.
 import numpy as np
 from scipy.sparse import coo_matrix
 
-from .element import member_state, peel_tangent_correction, tangent_blocks
+from .truss import member_state, peel_tangent_correction, tangent_blocks
 from .peel import return_map
 
 SIGMA = 1e-4
@@ -98,12 +98,8 @@ class Relaxation:
         if ip.size:
             off[np.nonzero(is_p)[0][detached[ip]]] = True
         ms = member_state(xx, loc_t, m.l0[E], pb.EA[E], lp_e, off if off.any() else None)
-        slack = (ms["lam_e"] < 1.0) & ~off
-        ms["N"][slack] = 0.0
-        ms["dN_dl"][slack] = 0.0
         with np.errstate(divide="ignore", invalid="ignore"):
-            W = np.where(slack | off, 0.0,
-                         0.5 * pb.EA[E] * ms["l_star"] * np.log(ms["lam_e"]) ** 2)
+            W = ms.energy(pb.EA[E])
         if ip.size:
             Ad = np.zeros(E.size)
             Ad[is_p] = m.adhesion.energy_of(ip, lp_e[is_p])
@@ -113,7 +109,7 @@ class Relaxation:
             return Wn
         # the owner is the start or the end of each member
         sign = np.where(m.t[1, E] == S[own], 1.0, -1.0)
-        f = ms["N"] * ms["n"] * sign
+        f = ms.N * ms.n * sign
         g = np.empty((3, S.size))
         for c in range(3):
             g[c] = np.bincount(own, f[c], minlength=S.size)

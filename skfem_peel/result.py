@@ -1,8 +1,16 @@
 """Results of a solve: histories over the stored increments (0 = undeformed)."""
+from __future__ import annotations
+
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Callable, Optional, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    from .adhesion import Adhesion
+    from .model import Model
+    from .problem import Problem
 
 #: Names of the codes in :attr:`Result.element_state`.
 STATE_NAMES = ("elastic", "peeling", "slack", "detached")
@@ -15,9 +23,22 @@ class Result:
     Row ``k`` of every array is increment ``k``; row 0 is the undeformed
     state.  When a run stops early (``status != "completed"``) the rows hold
     every increment that converged before it stopped.
+
+    Examples
+    --------
+    >>> import skfem_peel as sp
+    >>> scene, info = sp.build.double_peel("III")
+    >>> res = sp.solve(scene, increments=10)
+    >>> res.ok, res.n_increments, res.peel_length.shape, res.positions.shape
+    (True, 10, (11, 2), (11, 3, 3))
+    >>> import numpy as np
+    >>> bool(np.allclose(res.displacement(info["apex"])[-1], info["displacement"]))
+    True
+    >>> sorted(res.energy())              # energy bookkeeping per increment
+    ['adhesion', 'balance', 'external', 'stored', 'stored_paper']
     """
 
-    def __init__(self, model, problem, store="full"):
+    def __init__(self, model: "Model", problem: "Problem", store: str = "full") -> None:
         if store not in ("full", "history"):
             raise ValueError("store must be 'full' or 'history'")
         self.model = model
@@ -28,19 +49,35 @@ class Result:
         self.message = ""
         self.failed_increment = None
         self._presc_nodes = np.unique(problem.presc_node)
-        self._t, self._lp, self._phi, self._active = [], [], [], []
-        self._x, self._R, self._N, self._lam = [], [], [], []
-        self._xp, self._Rp = [], []
-        self.newton_iterations, self.residuals, self.cutbacks = [], [], []
-        self.factorizations = []     # numeric factorizations per increment
-        self._detached, self.events, self.mechanisms = [], [], []
-        self.contact_nodes = []      # per increment: free nodes resting on the substrate
-        self._slack = []
-        self._adhesion = model.adhesion
+        # one entry per stored row (see _ROWS)
+        self._t: list[float] = []
+        self._lp: list[np.ndarray] = []
+        self._phi: list[np.ndarray] = []
+        self._active: list[np.ndarray] = []
+        self._x: list[np.ndarray] = []
+        self._R: list[np.ndarray] = []
+        self._N: list[np.ndarray] = []
+        self._lam: list[np.ndarray] = []
+        self._xp: list[np.ndarray] = []
+        self._Rp: list[np.ndarray] = []
+        self._slack: list[np.ndarray] = []
+        self._detached: list[np.ndarray] = []
+        self.newton_iterations: list[int] = []
+        self.residuals: list[np.ndarray] = []
+        self.cutbacks: list[int] = []
+        self.factorizations: list[int] = []     # numeric factorizations per increment
+        self.mechanisms: list[np.ndarray] = []
+        self.contact_nodes: list[np.ndarray] = []   # free nodes resting on the substrate
+        self.events: list[dict] = []
+        self.first_row = 0                      # row 0 is increment first_row (tail)
+        self.rejected_steps = 0                 # adaptive steps redone smaller
+        self.rejected_iterations = 0            # their Newton iterations
+        self.on_row: Optional[Callable] = None  # solve(..., on_row=) while solving
+        self._adhesion: "Adhesion" = model.adhesion
 
     # -- filled by the solver ------------------------------------------------
     def _append(self, state, ev, stats, cuts, mechanism_nodes):
-        self._t.append(state.t)
+        self._t.append(state.tau)
         self._detached.append(state.detached.copy())
         if self.store == "full":
             self._slack.append(state.slack.copy())
@@ -56,13 +93,13 @@ class Result:
         if self.store == "full":
             self._x.append(state.x.copy())
             self._R.append(ev.R.copy())
-            self._N.append(ev.ms["N"].copy())
-            self._lam.append(ev.ms["lam_e"].copy())
+            self._N.append(ev.ms.N.copy())
+            self._lam.append(ev.ms.lambda_e.copy())
         self.newton_iterations.append(stats.iterations)
         self.factorizations.append(getattr(stats, "factorizations", 0))
         self.residuals.append(np.array(stats.residuals))
         self.cutbacks.append(cuts)
-        if getattr(self, "on_row", None) is not None:
+        if self.on_row is not None:
             self.on_row(self, len(self._t) - 1)
 
     #: Per-row lists (one entry per stored increment).
@@ -79,16 +116,16 @@ class Result:
         for name in self._ROWS:
             rows = getattr(self, name)
             setattr(new, name, rows[start:stop] if len(rows) > start else rows[:0])
-        new.first_row = getattr(self, "first_row", 0) + start
+        new.first_row = self.first_row + start
         return new
 
-    def save(self, path) -> Path:
+    def save(self, path: Union[str, Path]) -> Path:
         """Write this result to ``path`` (``.npz``; see :mod:`skfem_peel.resultfile`)."""
         from .resultfile import save_result
 
         return save_result(self, path)
 
-    def write_vtk(self, path_prefix, increments=None):
+    def write_vtk(self, path_prefix: Union[str, Path], increments=None) -> Path:
         """ParaView series (``.vtu`` per increment + ``.pvd``); see
         :func:`skfem_peel.vtk.write_vtk`.  Returns the ``.pvd`` path."""
         from .vtk import write_vtk
@@ -96,12 +133,12 @@ class Result:
         return write_vtk(self, path_prefix, increments=increments)
 
     @property
-    def prescribed_nodes(self):
+    def prescribed_nodes(self) -> np.ndarray:
         """Ids of the nodes with at least one prescribed component."""
         return self._presc_nodes.copy()
 
     @property
-    def external_work(self):
+    def external_work(self) -> np.ndarray:
         """Trapezoidal work of the forces at the prescribed nodes, ``(n+1,)``:
         ``sum 1/2 (F_k + F_{k+1}) . (x_{k+1} - x_k)`` (any ``store``)."""
         Rp = self.reactions
@@ -110,7 +147,7 @@ class Result:
             0.5 * np.sum((Rp[1:] + Rp[:-1]) * (xp[1:] - xp[:-1]), axis=(1, 2)))))
 
     @property
-    def reactions(self):
+    def reactions(self) -> np.ndarray:
         """Forces at the prescribed nodes, ``(n+1, 3, n_prescribed)`` (columns in
         the order of :attr:`prescribed_nodes`)."""
         return np.array(self._Rp).reshape(len(self._t), 3, self._presc_nodes.size)
@@ -120,31 +157,31 @@ class Result:
 
     # -- histories -----------------------------------------------------------
     @property
-    def ok(self):
+    def ok(self) -> bool:
         return self.status == "completed"
 
     @property
-    def n_increments(self):
+    def n_increments(self) -> int:
         """Number of converged increments (rows minus one)."""
         return len(self._t) - 1
 
     @property
-    def t(self):
+    def t(self) -> np.ndarray:
         """Load-path parameter of each stored increment."""
         return np.array(self._t)
 
     @property
-    def peel_length(self):
+    def peel_length(self) -> np.ndarray:
         """``l_p`` of each peeling strip, ``(n+1, n_peeling_strips)``."""
         return np.array(self._lp).reshape(len(self._t), self.model.npeel)
 
     @property
-    def phi(self):
+    def phi(self) -> np.ndarray:
         """Peel function at the converged state, ``(n+1, n_peeling_strips)``."""
         return np.array(self._phi).reshape(len(self._t), self.model.npeel)
 
     @property
-    def peeling(self):
+    def peeling(self) -> np.ndarray:
         """Whether each front advanced in that increment, ``(n+1, npeel)``."""
         return np.array(self._active).reshape(len(self._t), self.model.npeel)
 
@@ -154,25 +191,33 @@ class Result:
                              "solve with store='full' for member fields")
 
     @property
-    def positions(self):
+    def positions(self) -> np.ndarray:
         """Current positions of every mesh node, ``(n+1, 3, nnodes)``."""
         self._need_full()
         return np.array(self._x)
 
     @property
-    def axial_force(self):
+    def axial_force(self) -> np.ndarray:
         """Axial force ``N = A tau / lambda_e`` of every element, ``(n+1, nelems)``."""
         self._need_full()
         return np.array(self._N)
 
+    def nodal_forces(self, rows: Optional[ArrayLike] = None) -> np.ndarray:
+        """Internal force at every mesh node (the force that holds it),
+        ``(k, 3, nnodes)`` for the stored ``rows`` (default: all)."""
+        self._need_full()
+        if rows is None:
+            return np.array(self._R)
+        return np.array([self._R[r] for r in np.atleast_1d(rows)])
+
     @property
-    def elastic_stretch(self):
+    def elastic_stretch(self) -> np.ndarray:
         """``lambda_e = l / l*`` of every element, ``(n+1, nelems)``."""
         self._need_full()
         return np.array(self._lam)
 
     @property
-    def element_state(self):
+    def element_state(self) -> np.ndarray:
         """State code of every element, ``(n+1, nelems)`` int8, names in
         :data:`STATE_NAMES`: elastic, peeling (its front advanced in that
         increment), slack (shorter than stress-free: carries nothing),
@@ -192,25 +237,25 @@ class Result:
         return st
 
     @property
-    def slack(self):
+    def slack(self) -> np.ndarray:
         """Members that carry nothing because they went slack, ``(n+1, nelems)``."""
         self._need_full()
         return np.array(self._slack).reshape(len(self._t), self.model.nelems)
 
     @property
-    def detached(self):
+    def detached(self) -> np.ndarray:
         """Whether each peeling strip has come off completely, ``(n+1, npeel)``."""
         return np.array(self._detached).reshape(len(self._t), self.model.npeel)
 
     @property
-    def detachments(self):
+    def detachments(self) -> list[dict]:
         """Detachment events: dicts with ``strip``, ``t`` (path parameter where
         ``l_p`` reached the bonded length), ``displacement`` (of the first
         prescribed node there) and ``increment``."""
         return [e for e in self.events if e["kind"] == "detached"]
 
     @property
-    def cauchy_stress(self):
+    def cauchy_stress(self) -> np.ndarray:
         """``sigma = tau / lambda_e = N / A`` of every element."""
         return self.axial_force / self.model.A
 
@@ -220,7 +265,7 @@ class Result:
             raise KeyError(f"unknown node id {node}")
         return int(node)
 
-    def position(self, node):
+    def position(self, node: int) -> np.ndarray:
         node = self._node_index(node)
         hit = np.nonzero(self._presc_nodes == node)[0]
         if hit.size:
@@ -228,11 +273,11 @@ class Result:
         self._need_full()
         return np.array(self._x)[:, :, node]
 
-    def displacement(self, node):
+    def displacement(self, node: int) -> np.ndarray:
         """Displacement of a node, ``(n+1, 3)``."""
         return self.position(node) - self.model.X[:, self._node_index(node)]
 
-    def reaction(self, node):
+    def reaction(self, node: int) -> np.ndarray:
         """Force applied to a node to hold it, ``(n+1, 3)`` (zero on free DOFs
         up to the Newton tolerance)."""
         node = self._node_index(node)
@@ -242,7 +287,7 @@ class Result:
         self._need_full()
         return np.array(self._R)[:, :, node]
 
-    def strip_force(self, strip):
+    def strip_force(self, strip: int) -> np.ndarray:
         """Axial force of a strip, ``(n+1,)`` (uniform along the strip)."""
         el = self._strip_elems(strip)
         return self.axial_force[:, el[-1]]
@@ -254,7 +299,7 @@ class Result:
         return el
 
     @property
-    def peel_angle(self):
+    def peel_angle(self) -> np.ndarray:
         """Angle between each peeling strip and its peel direction, degrees:
         ``arccos(n_p . n)`` with ``n`` from the front to the junction reversed
         (0 deg: lying on the substrate, pulled along itself; 90 deg:
@@ -267,7 +312,7 @@ class Result:
         return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
 
     # -- energies -----------------------------------------------------------
-    def energy(self):
+    def energy(self) -> dict[str, np.ndarray]:
         """Energy bookkeeping per increment (dict of ``(n+1,)`` arrays).
 
         ``stored`` = sum 1/2 E eps_e^2 A l* (the consistent form's energy),
@@ -291,7 +336,7 @@ class Result:
         return dict(stored=stored, stored_paper=stored_paper, adhesion=adhesion,
                     external=work, balance=work - stored - adhesion)
 
-    def __repr__(self):
+    def __repr__(self) -> str:
         return (f"<Result {self.status}: {self.n_increments} increments, "
                 f"{self.model.nelems} elements, {self.model.npeel} peeling strips"
                 + (f"; {self.message}" if self.message else "") + ">")

@@ -58,12 +58,13 @@ def _jsonable(v):
 def _scene_arrays(scene) -> dict:
     from .adhesion import Profile
 
-    c = scene._columns()
+    c = scene.columns()
     out = {"scene.X": scene.X, "scene.substrate": np.vstack(
         (scene.substrate_point, scene.substrate_normal)), "scene.tol": np.array(scene.tol)}
     for k, v in c.items():
         if k == "J" and v.dtype == object:
-            profiles, ids, vals = {}, np.full(v.size, -1, np.int64), np.zeros(v.size)
+            profiles: dict = {}
+            ids, vals = np.full(v.size, -1, np.int64), np.zeros(v.size)
             for i, j in enumerate(v):
                 if isinstance(j, Profile):
                     ids[i] = profiles.setdefault(id(j), (len(profiles), j))[0]
@@ -123,7 +124,7 @@ def save_result(result, path) -> Path:
         path = path.with_name(path.name + ".npz")
     m = result.model
     arrays = _scene_arrays(m.scene)
-    first = getattr(result, "first_row", 0)
+    first = result.first_row
     rows = len(result._t)
     for name, attr in _DENSE.items():
         arrays[f"rows.{name}"] = np.asarray(getattr(result, attr))
@@ -138,8 +139,8 @@ def save_result(result, path) -> Path:
                 message=result.message, failed_increment=result.failed_increment,
                 formulation=result.formulation, tension_only=result.tension_only,
                 store=result.store, events=result.events, rows=rows, first_row=first,
-                rejected_steps=getattr(result, "rejected_steps", 0),
-                rejected_iterations=getattr(result, "rejected_iterations", 0),
+                rejected_steps=result.rejected_steps,
+                rejected_iterations=result.rejected_iterations,
                 names=dict(nodes=list(m.scene.node_names), strips=list(m.scene.strip_names)),
                 units=dict(getattr(m.scene, "units", {})),
                 provenance=getattr(result, "provenance", None) or provenance())
@@ -191,6 +192,8 @@ def load_result(path):
         res.failed_increment, res.events = meta["failed_increment"], meta["events"]
         res.rejected_steps = meta.get("rejected_steps", 0)
         res.rejected_iterations = meta.get("rejected_iterations", 0)
+        res.first_row = int(meta.get("first_row", 0))
+        res.on_row = None
         res.provenance = meta.get("provenance")
         res._presc_nodes = np.unique(np.nonzero(np.isin(model.dof, model.presc_dofs))[1])
         res._adhesion = model.adhesion

@@ -89,7 +89,9 @@ def toml_lines(text: str) -> dict:
     >>> toml_lines('title = "x"\n[[strip]]\nE = 1\n[[strip]]\nE = 2\n')
     {('title',): 1, ('strip', 0): 2, ('strip', 0, 'E'): 3, ('strip', 1): 4, ('strip', 1, 'E'): 5}
     """
-    lines, table, counts = {}, (), {}
+    lines: dict = {}
+    counts: dict = {}
+    table: tuple = ()
     depth = 0                                 # inside a multi-line array
     for no, raw in enumerate(text.splitlines(), start=1):
         if depth > 0:

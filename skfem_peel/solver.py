@@ -12,7 +12,9 @@ Where each part lives:
   detachment events, the checks that end a run;
 * :mod:`skfem_peel.options` — names, defaults and ranges of the arguments.
 """
-from typing import Callable, Optional
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Callable, Optional, Union
 
 import numpy as np
 
@@ -22,17 +24,22 @@ from .iterate import Settings, Stats
 from .options import OPTIONS, check
 from .problem import Problem, State
 
+if TYPE_CHECKING:
+    from .model import Model
+    from .result import Result
+    from .scene import Scene
+
 _D = {k: o.default for k, o in OPTIONS.items()}
 
 
-def solve(scene, increments: int = _D["increments"], formulation: str = _D["formulation"],
+def solve(scene: Union[Scene, Model], increments: int = _D["increments"], formulation: str = _D["formulation"],
           tol: float = _D["tol"], max_iter: int = _D["max_iter"],
           max_cutbacks: int = _D["max_cutbacks"], tension_only: str = _D["tension_only"],
           regularization: float = _D["regularization"], max_step: Optional[float] = None,
           linear_solver: str = _D["linear_solver"], store: str = _D["store"],
           callback: Optional[Callable] = None, rtol: Optional[float] = None,
           force_rtol: float = _D["force_rtol"], substrate: str = _D["substrate"],
-          on_row: Optional[Callable] = None):
+          on_row: Optional[Callable] = None) -> Result:
     """Solve the displacement-controlled peeling problem of ``scene``.
 
     Parameters
@@ -99,8 +106,27 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
         "singular", "nan", "slack" (a member went into compression with
         ``tension_only="stop"``) or "substrate" (a free node went below the
         rigid substrate).
+
+    Examples
+    --------
+    Case I of the double peel: both fronts end on the criterion (eq. 15) and
+    the apex force balances the two arms' tension.
+
+    >>> import numpy as np, skfem_peel as sp
+    >>> scene, info = sp.build.double_peel("I")
+    >>> res = sp.solve(scene, increments=50)
+    >>> res.status
+    'completed'
+    >>> bool(np.all(np.abs(res.phi[-1]) < 1e-9 * 0.01))     # phi = 0 (J b = 0.01)
+    True
+    >>> N = res.strip_force(info["arms"][0])[-1]
+    >>> theta = np.radians(res.peel_angle[-1, 0])
+    >>> Rz = res.reaction(info["apex"])[-1, 2]
+    >>> bool(abs(Rz - 2 * N * np.sin(theta)) < 1e-9 * Rz)
+    True
     """
     from .result import Result
+    from .scene import Scene
     from .stepping import run
 
     if isinstance(scene, (str, bytes)) or scene is None or not (
@@ -117,7 +143,7 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
     for name, fn in (("callback", callback), ("on_row", on_row)):
         if fn is not None and not callable(fn):
             raise SceneError(f"{name} = {show(fn)}: expected a callable or None")
-    model = scene.compile() if hasattr(scene, "compile") else scene
+    model = scene.compile() if isinstance(scene, Scene) else scene
     require_memory(model, a["increments"], a["store"])
     problem = Problem(model, a["formulation"], a["tension_only"], a["regularization"],
                       a["linear_solver"], substrate=a["substrate"])
@@ -131,8 +157,6 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
     stats0 = Stats()
     stats0.residuals.append(0.0)
     result._append(state, ev0, stats0, 0, np.zeros(0, np.int64))
-    result.rejected_steps = 0          # adaptive steps redone smaller
-    result.rejected_iterations = 0     # their Newton iterations (not in newton_iterations)
     try:
         return run(problem, result, state, ev0, cfg, a["increments"], a["rtol"],
                    a["max_cutbacks"], callback)
@@ -140,14 +164,14 @@ def solve(scene, increments: int = _D["increments"], formulation: str = _D["form
         result.on_row = None
 
 
-def run_estimate(model, increments: int, store: str = "full") -> "limits.Estimate":
+def run_estimate(model: Model, increments: int, store: str = "full") -> "limits.Estimate":
     """Memory a solve of ``model`` over ``increments`` increments needs
     (:func:`skfem_peel.limits.run_estimate`)."""
     return limits.run_estimate(model.nelems, model.nnodes, model.npeel,
                                len(model.presc_dofs), increments, store)
 
 
-def require_memory(model, increments: int, store: str = "full") -> "limits.Estimate":
+def require_memory(model: Model, increments: int, store: str = "full") -> "limits.Estimate":
     """The :func:`run_estimate`; a :class:`SceneError` with it when the run
     cannot fit in memory (:func:`skfem_peel.limits.require`)."""
     est = run_estimate(model, increments, store)

@@ -31,7 +31,7 @@ def advance(problem, state, tau, cfg, depth):
     except SolveError as exc:
         if depth <= 0:
             raise
-        mid = 0.5 * (state.t + tau)
+        mid = 0.5 * (state.tau + tau)
         logger.info("t = %.6g: %s; halving the step (to %.6g)", tau, exc, mid)
         s1, _, st1 = advance(problem, state, mid, cfg, depth - 1)
         s, ev, st2 = advance(problem, s1, tau, cfg, depth - 1)
@@ -46,7 +46,7 @@ def advance(problem, state, tau, cfg, depth):
 
 
 def detach(problem, state, s_end, tau, cfg):
-    """Locate the first detachment in ``(state.t, tau)`` and detach there.
+    """Locate the first detachment in ``(state.tau, tau)`` and detach there.
 
     ``h(t) = max_i (l_p_i(t) - bonded_i)`` changes sign in the step; its root
     is found with the Illinois variant of regula falsi, each evaluation an
@@ -58,7 +58,7 @@ def detach(problem, state, s_end, tau, cfg):
     def h(s):
         return float(np.max(problem.overshoot(s.l_p, s.detached)))
 
-    ta, ha = state.t, h(state)
+    ta, ha = state.tau, h(state)
     tb, hb = tau, h(s_end)
     sb = s_end
     stats = None
@@ -95,12 +95,12 @@ def detach(problem, state, s_end, tau, cfg):
         n0 = problem.presc_node[0]
         u = new.x[:, n0] - m.X[:, n0]
     events = [dict(kind="detached", strip=int(m.peel_strip[i]), peel_index=int(i),
-                   t=float(sb.t), displacement=None if u is None else u.copy())
+                   t=float(sb.tau), displacement=None if u is None else u.copy())
               for i in going]
     for e in events:
         logger.info("t = %.6g: %s detached", e["t"], m.describe_strip(e["strip"]))
     # re-equilibrate at the same load without the detached strips
-    after, _, st = solve_increment(problem, new, sb.t, cfg)
+    after, _, st = solve_increment(problem, new, sb.tau, cfg)
     stats = st if stats is None else stats.add(st)
     stats.events = stats.events + events
     return after, stats
@@ -128,7 +128,7 @@ def inadmissible(problem, state, ev, cfg):
     if not problem.slack:
         el = problem.compressed(ev, cfg.tol)
         if el is not None:
-            lam = float(ev.ms["lam_e"][el])
+            lam = float(ev.ms.lambda_e[el])
             return "slack", (f"{m.describe_elem(el)} went into compression "
                              f"(lambda_e = {lam:.6g}); tension-only members cannot "
                              "carry it (use tension_only='slack')")
@@ -144,17 +144,17 @@ def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
 
     def book(n, previous, s, ev, stats):
         """Book a converged increment; False if the run must stop."""
-        s.velocity = (s.x - previous.x) / (s.t - previous.t)
+        s.velocity = (s.x - previous.x) / (s.tau - previous.tau)
         why = inadmissible(problem, s, ev, cfg)
         if why is not None:
-            result._stop(why[0], f"increment {n} (t = {s.t:.6g}): {why[1]}", n)
+            result._stop(why[0], f"increment {n} (t = {s.tau:.6g}): {why[1]}", n)
             logger.info("stopped: %s", result.message)
             return False
         for e in stats.events:
             e["increment"] = n
         result._append(s, ev, stats, stats.cutbacks, problem.mechanism_nodes(ev))
         logger.debug("increment %d (t = %.6g): %d iterations, %d factorizations",
-                     n, s.t, stats.iterations, stats.factorizations)
+                     n, s.tau, stats.iterations, stats.factorizations)
         if callback is not None:
             callback(n, s, ev, stats)
         return True
@@ -185,20 +185,20 @@ def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
     ts, Fs = [0.0], [ev0.R[:, presc].copy()]
     F_scale = float(np.linalg.norm(Fs[0]))
     n = 0
-    while state.t < T * (1 - 1e-14):
+    while state.tau < T * (1 - 1e-14):
         if n + result.rejected_steps >= MAX_ADAPTIVE_STEPS:
-            result._stop("diverged", f"increment {n + 1} (t = {state.t:.6g}): more than "
+            result._stop("diverged", f"increment {n + 1} (t = {state.tau:.6g}): more than "
                          f"{MAX_ADAPTIVE_STEPS} adaptive steps tried (rtol {rtol:g} too "
                          "small?)", n + 1)
             break
-        tau = min(state.t + h, T)
+        tau = min(state.tau + h, T)
         if T - tau < 0.01 * h:
             tau = T
         out = step(n + 1, state, tau)
         if out is None:
             break
         F = out[1].R[:, presc]
-        h2 = tau - state.t
+        h2 = tau - state.tau
         F_scale = max(F_scale, float(np.linalg.norm(F)))
         fac = 1.0
         event = bool(out[2].events)      # a strip detached: the force jumps there

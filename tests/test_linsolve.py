@@ -129,7 +129,7 @@ def test_tangent_layouts_agree(formulation):
 def test_parallel_strips_sum_into_one_slot():
     """Two strips between the same nodes share CSR slots (the summing gather):
     the assembled tangent equals the dense sum of the element matrices."""
-    from skfem_peel.element import member_state, tangent_blocks
+    from skfem_peel.truss import member_state, tangent_blocks
     sc = sp.Scene()
     c = sc.add_node([-1.0, 0.0, 5.0])
     a = sc.add_node([0.0, 0.0, 4.0])

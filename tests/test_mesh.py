@@ -7,7 +7,7 @@ from skfem.helpers import dot, grad
 
 import skfem_peel as sp
 from skfem_peel.mesh import MeshLine3D
-from skfem_peel.element import member_state, tangent_blocks
+from skfem_peel.truss import member_state, tangent_blocks
 from skfem_peel.assembly import Pattern
 
 

@@ -14,7 +14,7 @@ import pytest
 
 import skfem_peel as sp
 from skfem_peel.build import double_peel, hierarchy, stalk, staple_pin
-from skfem_peel.history import nodal_forces
+from skfem_peel.truss import internal_forces
 
 
 def _clean(res, scene_model=None):
@@ -180,7 +180,9 @@ def test_fuzzer_scenes_that_plain_newton_cannot_solve(name, monkeypatch):
     assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
     # equilibrium of every free node, assembled anew from the stored forces
     m = res.model
-    F = nodal_forces(m, res.positions[-1:], res.axial_force[-1:])[0]
+    x = res.positions[-1]
+    d = x[:, m.t[1]] - x[:, m.t[0]]
+    F = internal_forces(res.axial_force[-1], d / np.linalg.norm(d, axis=0), m.t, m.nnodes)
     free = np.isin(m.dof, m.free_dofs).all(axis=0)
     free[res.contact_nodes[-1]] = False
     scale = float(np.abs(res.axial_force[-1]).max())

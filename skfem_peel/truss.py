@@ -1,0 +1,163 @@
+"""Truss kernel: logarithmic strain and the multiplicative peel split.
+
+Vectorized over all elements: for element ``i`` from node ``t[0, i]`` to node
+``t[1, i]`` with reference length ``l0`` and peel length ``l_p`` (zero except
+on the segment touching the substrate),
+
+    l* = l0 + l_p                      (eq. 11)
+    lambda_e = l / l*                  (eq. 10)
+    eps_e = ln lambda_e,  tau = E eps_e  (eq. 12-13)
+    N = A tau / lambda_e               (eq. 2, axial force)
+
+Internal nodal forces are ``-N n`` at the start and ``+N n`` at the end
+(``n`` the unit vector from start to end).  Tension only: slack members
+(``lambda_e < 1``) and detached ones carry nothing.  This is the fast
+vectorized path the solver uses; :mod:`skfem_peel.forms` states the same
+element as scikit-fem forms.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .peel import front_kinematics
+
+EYE = np.eye(3)[:, :, None]
+
+
+@dataclass(frozen=True, eq=False)
+class MemberState:
+    """State of every member at one configuration (arrays over members).
+
+    Read-only: consumers derive new states (:meth:`taut`), they never write
+    into one.  ``slack`` members (``lambda_e < 1``) and ``off`` members
+    (detached strips) carry nothing: ``N = dN_dl = 0``; an off member is
+    unstressed (``lambda_e = 1``).
+    """
+
+    l: np.ndarray           # current length
+    n: np.ndarray           # (3, nelems) unit vector start -> end
+    l_star: np.ndarray      # l* = l0 + l_p (eq. 11)
+    lambda_e: np.ndarray    # elastic stretch l / l* (eq. 10)
+    N: np.ndarray           # axial force A tau / lambda_e (eq. 2, 12-13)
+    dN_dl: np.ndarray       # dN/dl at fixed l*
+    slack: np.ndarray       # bool: shorter than stress-free, carries nothing
+
+    def energy(self, EA: np.ndarray) -> np.ndarray:
+        """Stored energy ``1/2 EA l* (ln lambda_e)^2`` of every member (0 when
+        slack or off): the C1 tension-only energy whose gradient is ``N``."""
+        W = 0.5 * EA * self.l_star * np.log(self.lambda_e) ** 2
+        W[self.slack] = 0.0
+        return W
+
+    def taut(self, members, EA: np.ndarray, N: np.ndarray) -> "MemberState":
+        """This state with the slack ``members`` modelled as taut: axial
+        stiffness ``EA / l*`` and the force ``N`` they are to carry."""
+        dN_dl, NN = self.dN_dl.copy(), self.N.copy()
+        dN_dl[members] = EA[members] / self.l_star[members]
+        NN[members] = N
+        return replace(self, dN_dl=_frozen(dN_dl), N=_frozen(NN))
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a.flags.writeable = False
+    return a
+
+
+def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
+                 l_p_elem: np.ndarray, off: np.ndarray | None = None) -> MemberState:
+    """Length, direction, stretches and axial force of every element.
+
+    Tension only, in the law: members with ``lambda_e < 1`` are ``slack`` and
+    carry nothing.  ``off`` (bool mask or None) marks elements that carry
+    nothing whatever their length (detached strips).
+
+    >>> import numpy as np
+    >>> x = np.array([[0.0, 2.0], [0.0, 0.0], [0.0, 0.0]])
+    >>> ms = member_state(x, np.array([[0], [1]]), np.array([1.0]),
+    ...                   np.array([3.0]), np.array([0.0]))
+    >>> float(ms.lambda_e[0]), round(float(ms.N[0]), 6)   # N = EA ln(2) / 2
+    (2.0, 1.039721)
+    """
+    # np.take keeps the (3, nelems) result C-contiguous (x[:, idx] would be
+    # laid out transposed and make every later (3, 3, nelems) array strided)
+    d = np.take(x, t[1], axis=1) - np.take(x, t[0], axis=1)
+    l = np.sqrt(np.einsum('ij,ij->j', d, d))
+    n = d / l
+    l_star = l0 + l_p_elem                                 # eq. 11
+    lam_e = l / l_star                                     # eq. 10
+    eps = np.log(lam_e)                                    # eq. 12
+    N = EA * eps / lam_e                                   # A tau / lambda_e (eq. 2, 13)
+    dN_dl = EA * (1.0 - eps) / (lam_e ** 2 * l_star)       # dN/dl at fixed l*
+    slack = lam_e < 1.0
+    if off is not None:
+        slack &= ~off
+        lam_e[off] = 1.0                                   # unstressed, hanging free
+        slack_or_off = slack | off
+    else:
+        slack_or_off = slack
+    N[slack_or_off] = 0.0
+    dN_dl[slack_or_off] = 0.0
+    return MemberState(*map(_frozen, (l, n, l_star, lam_e, N, dN_dl, slack)))
+
+
+def internal_forces(N: np.ndarray, n: np.ndarray, t: np.ndarray, nnodes: int) -> np.ndarray:
+    """Assembled internal force ``(3, nnodes)`` of axial forces ``N`` along
+    ``n``: ``-N n`` at element starts, ``+N n`` at ends (the energy gradient,
+    equal to the reaction at a prescribed node)."""
+    fn = N * n
+    R = np.empty((3, nnodes))
+    for c in range(3):  # three components, not a loop over members
+        R[c] = (np.bincount(t[1], fn[c], minlength=nnodes)
+                - np.bincount(t[0], fn[c], minlength=nnodes))
+    return R
+
+
+def tangent_blocks(ms: MemberState, N_floor: float) -> np.ndarray:
+    """3x3 element stiffness ``k`` (the element matrix is [[k, -k], [-k, k]]).
+
+    ``k = dN/dl n n^T + N/l (I - n n^T)``.  Both terms are floored at
+    ``N_floor / l``: a tangent-only regularization that keeps unloaded
+    (zero-force) and slack members from making the system singular; it does
+    not change the residual, so converged states are exact.
+    """
+    n = ms.n
+    floor = N_floor / ms.l
+    geo = np.maximum(ms.N / ms.l, floor)
+    ax = np.maximum(ms.dN_dl, floor)
+    k = (ax - geo) * n[:, None, :] * n[None, :, :]          # (ax - geo) n n^T
+    k[0, 0] += geo
+    k[1, 1] += geo
+    k[2, 2] += geo
+    return k
+
+
+def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active):
+    """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
+
+    With the front moving, ``l_p`` depends on the junction position through
+    ``phi(x_s, l_p) = 0``:  ``dl_p/dx_s = -(dphi/dx_s) / g`` (eq. 26), and the
+    junction stiffness gains ``(dr/dl_p) (dl_p/dx_s)^T`` with ``r = -N n``.
+    Only for the members ``active`` (indices or a mask) that peel in this
+    iterate: returns their blocks ``(3, 3, len(idx))``.  ``Jb``, ``dJb``:
+    ``J b`` at the front and its slope in ``l_p`` (patterned substrates).
+    """
+    idx = np.nonzero(active)[0] if active.dtype == bool else np.asarray(active)
+    if idx.size == 0:
+        return np.zeros((3, 3, 0))
+    sl = (slice(None), idx)
+    l, n, c, l_star, lam_e = front_kinematics(x_s[sl], X_e[sl], n_p[sl],
+                                              l0[idx], l_p[idx])
+    ea = EA[idx]
+    eps = np.log(lam_e)
+    N = ea * eps / lam_e
+    dN_dlam = ea * (1.0 - eps) / lam_e ** 2
+    _, f_lam, f_c = phi_fn(lam_e, c, ea, Jb[idx])
+    dJ = dJb[idx]
+    q = n_p[sl] - c * n                            # (I - n n^T) n_p
+    dr_dlp = -dN_dlam * (c - lam_e) / l_star * n - N / l * q
+    dphi_dx = -f_lam / l_star * n - f_c / l * q
+    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJ
+    dlp_dx = -dphi_dx / g                          # eq. 26
+    return dr_dlp[:, None, :] * dlp_dx[None, :, :]

@@ -1,0 +1,142 @@
+"""benchmarks/report.py: RESULTS.md from stored results, into a scratch folder.
+
+The fixture ``data/report_results.json`` is a trimmed copy of
+``benchmarks/results.json`` (levels 3-4 of the scaling study, a few rows of the
+other two, the reference curves subsampled; its ``malloc_default`` run is the
+level-4 qdldl onset run with 0.9x its time, so that table has a row).
+"""
+import json
+import os
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("matplotlib")
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = Path(__file__).resolve().parent / "data" / "report_results.json"
+
+pytest.importorskip("skfem_peel.plot")       # the installed package, not the checkout's
+
+# benchmarks/common.py pins threads in os.environ and puts the checkout on sys.path:
+# both undone once the benchmark modules are imported
+_env, _path = dict(os.environ), list(sys.path)
+sys.path.insert(0, str(ROOT / "benchmarks"))
+import report  # noqa: E402
+from solver_report import BEGIN, END  # noqa: E402
+
+os.environ.clear()
+os.environ.update(_env)
+sys.path[:] = _path
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    out = tmp_path_factory.mktemp("report")
+    (out / "RESULTS.md").write_text(f"old text\n{BEGIN}\nsection four\n{END}\nold tail\n")
+    res = json.loads(DATA.read_text())
+    path, figs = report.write(res, out, dpi=30)
+    return res, path.read_text(), figs, out
+
+
+def _tables(md):
+    """Every Markdown table: a list of rows, each a list of cells."""
+    blocks = re.findall(r"(?:^\|.*\|\n)+", md + "\n", re.M)
+    return [[[c.strip() for c in line.strip()[1:-1].split("|")] for line in b.splitlines()]
+            for b in blocks]
+
+
+def _row(md, *cells):
+    """The table row that contains all ``cells`` (as whole cells)."""
+    hits = [r for t in _tables(md) for r in t if all(c in r for c in cells)]
+    assert hits, f"no row with {cells}"
+    return hits[0]
+
+
+def test_every_placeholder_and_section_marker_is_filled(built):
+    _, md, _, _ = built
+    assert not re.search(r"\$\{?[A-Za-z_]", md)
+    assert "<!-- section:" not in md
+    for head in ("## Machine", "## The issue's goals at a glance", "## 1. Work–precision",
+                 "## 2. Scaling on branched hierarchies", "## 3. Speed-up", "## Observations"):
+        assert head in md
+
+
+def test_tables_are_rectangular(built):
+    _, md, _, _ = built
+    tables = _tables(md)
+    assert len(tables) >= 15
+    for t in tables:
+        assert set(t[1]) == {"---"}, t[0]
+        assert all(len(r) == len(t[0]) for r in t[2:]), t[0]
+
+
+def test_numbers_of_the_json_are_in_the_tables(built):
+    res, md, _, _ = built
+    g, wp, sc, sp_ = report.g, res["workprec"], res["scaling"], res["speedup"]
+    for k, v in res["machine"].items():
+        assert _row(md, k, str(v))
+    for r in wp["case3"]["rows"]:
+        assert _row(md, str(r["increments"]), g(r["time"]), g(r["err_curve"]), g(r["err_mean"]))
+    for r in wp["staple"]["rows"]:
+        assert _row(md, f"{r['tol']:g}", g(r["time"]), str(r["newton"]), g(r["err_curve"]))
+    for c in wp["staple"]["checks"]:
+        assert _row(md, c["what"], str(c["increments"]), g(c["err_curve"]))
+    for proto in ("onset", "peeling"):
+        for r in sc[proto]:
+            mr = r["median_run"]
+            row = _row(md, g(r["members"]), r["backend"],
+                       " ".join(map(str, mr["iterations_per_increment"])))
+            assert f"{mr['per_iteration'] / r['members'] * 1e9:.0f}" in row
+            assert g(mr["per_iteration"] * 1e3) in row and f"{r['rss_peak_mb']:.0f}" in row
+    for r in sc["path"]:
+        assert _row(md, g(r["members"]), str(r["median_run"]["iterations"]),
+                    f"{r['median_run']['peeled_end']} / {r['leaves']}")
+    for r in sp_["rows"]:
+        assert _row(md, r["scene"], f"**{r['speedup_auto']:.1f}**",
+                    f"{g(r['t_loop'])} ({r['n_loop']})")
+    for p in sp_["profile"]:
+        assert _row(md, p["scene"], g(p["total"]), str(p["rm_calls"]))
+    m = sc["malloc_default"][0]
+    assert _row(md, g(m["members"]), m["backend"], "0.90")      # default / tuned time
+
+
+def test_numbers_in_the_prose_come_from_the_json(built):
+    res, md, _, _ = built
+    a, b, cfg = res["workprec"]["case3"], res["workprec"]["staple"], res["scaling"]["config"]
+    assert f"on {a['n_grid']} grid points ({a['M']} equal steps" in md
+    assert f"computed in {a['t_exact']:.1f} s" in md
+    assert f"{b['ref']['increments']} increments, {b['ref']['time']:.1f} s" in md
+    assert "the V-limit plateau (0.080) within the first ~0.3 of displacement" in md
+    assert f"the first {cfg['onset_increments']} increments, every size" in md
+    its = [r["median_run"]["iterations"] for r in sorted(res["scaling"]["path"],
+                                                         key=lambda r: r["members"])]
+    assert f"path grow with N: {its[0]} at N = 341" in md
+    assert f"Generated by `python benchmarks/run.py` on {res['date']}" in md
+
+
+def test_the_figures_linked_are_written(built):
+    _, md, figs, out = built
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", md)
+    assert len(links) == len(figs) == 7
+    for link in links:
+        f = out / link
+        assert f.is_file() and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", link
+    assert not list(out.glob("figures/.*.tmp"))          # the atomic writes left nothing
+
+
+def test_the_solver_study_section_is_kept(built):
+    _, md, _, _ = built
+    assert md.rstrip().endswith(f"{BEGIN}\nsection four\n{END}")
+    assert "old text" not in md and "old tail" not in md
+
+
+def test_only_the_studies_run_have_sections(built):
+    res, _, figs, out = built
+    part = {k: v for k, v in res.items() if k not in ("scaling", "speedup")}
+    md = report.markdown(part, {k: p for k, p in figs.items() if k.startswith("workprec")}, out)
+    assert "## 1. Work–precision" in md
+    assert "## 2." not in md and "## 3." not in md and "## Observations" not in md
+    assert not re.search(r"\$\{?[A-Za-z_]", md)
