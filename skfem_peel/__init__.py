@@ -6,7 +6,8 @@ from .scene import Scene
 __version__ = "0.2.0"
 
 __all__ = ["Scene", "solve", "SceneError", "SolveError", "MeshLine3D", "load_scene",
-           "load_result", "build", "adhesion", "vtk", "scenefile", "history", "plot", "render", "sweep"]
+           "load_result", "build", "adhesion", "vtk", "scenefile", "history", "plot", "render",
+           "sweep", "forms", "peel", "truss"]
 
 
 def __getattr__(name):
@@ -18,7 +19,7 @@ def __getattr__(name):
         from . import mesh
         return getattr(mesh, name)
     if name in ("build", "scenefile", "sweep", "vtk", "history", "plot", "render",
-                "adhesion", "cli"):
+                "adhesion", "cli", "forms", "peel", "truss", "model", "result"):
         import importlib
         return importlib.import_module(f".{name}", __name__)
     if name == "load_scene":

@@ -24,7 +24,7 @@ import re
 import shutil
 import time
 from pathlib import Path
-from typing import Optional
+from typing import Optional, TextIO
 
 from .history import csv_lines, history_table, result_status, write_status
 
@@ -62,10 +62,12 @@ class RunDirectory:
         self.width, self.interval = int(width), float(interval)
         self.base = dict(status or {})
         self.result = None
-        self.files, self.times, self.rows_written = [], [], 0
-        self.previous = None
+        self.files: list[Path] = []
+        self.times: list[float] = []
+        self.rows_written = 0
+        self.previous: Optional[Path] = None
         self._last_flush = 0.0
-        self._csv = None
+        self._csv: Optional[TextIO] = None
         self._last_vtu_row = -1
         self.t0 = time.perf_counter()
 
@@ -94,6 +96,7 @@ class RunDirectory:
         self.result = result
         sub = result.tail(max(row - 1, 0))            # the row and the one before it
         names, table = history_table(sub)
+        assert self._csv is not None, "start() first"
         self._csv.write(csv_lines(names, table[-1:], header=row == 0))
         self._csv.flush()
         self.rows_written = row + 1
@@ -104,14 +107,11 @@ class RunDirectory:
             self._flush(row)
 
     def _write_vtu(self, sub, row):
-        from .vtk import _write_vtu, series_arrays
+        from .vtk import _write_vtu, row_mesh, series_arrays
 
         arr = series_arrays(sub, [sub.n_increments])
         name = f"{self.prefix}_{row:0{self.width}d}.vtu"
-        _write_vtu(self.out / name, arr["points"][0], arr["cells"],
-                   {k: v[0] for k, v in arr["point_data"].items()},
-                   {k: v[0] for k, v in arr["cell_data"].items()},
-                   {k: v[0] for k, v in arr["field_data"].items()})
+        _write_vtu(self.out / name, *row_mesh(arr, 0))
         self.files.append(name)
         self.times.append(float(sub._t[-1]))
         self._last_vtu_row = row

@@ -2,26 +2,37 @@
 ``.pvd`` collection whose ``timestep`` is the load-path parameter.
 
 Every ``.vtu`` holds the same points and cells (only positions and fields
-change), so ParaView's "Plot Data Over Time" and thresholds work over the
-series.  Layout (``docs/output.md`` lists every array with units):
+change) but for the peeled elements appended at the end, so ParaView's
+"Plot Data Over Time" and thresholds work over the series.  Layout (``docs/output.md`` lists every array with units):
 
 points
     ``[0, nnodes)`` mesh nodes (deformed); then one point per peeling strip at
     the inner end of its peeled part (the material point that sat on the
     reference front ``X_e``); then the reference fronts ``X_e`` themselves.
 cells, ``cell_kind``
-    0: every element; 1: one peeled-part line per peeling strip, from the
-    current front to that inner end point, of length ``l_p / l* * l`` (zero
-    length while ``l_p = 0``: always present, so cell counts never change);
+    0: every element; the element of a peeling strip that reaches its front
+    ends at the inner end point, and its peeled part follows as its own
+    elements (the last block, see below); 1: one peeled-part line per peeling
+    strip, from the current front to that inner end point, of length
+    ``l_p / l* * l`` (zero length while ``l_p = 0``: always present);
     2: a vertex per attachment point (reference front ``X_e``);
     3: a vertex per current front.
+refined peeled parts (last cell block, ``cell_kind`` 0, ``peeled_segment`` >= 0)
+    The peeled part of each strip is split into material elements of the
+    strip's own element length ``h = l0`` (the strip's length over its
+    ``segments``): peeled element ``i`` holds the material that was bonded at
+    ``X_e + s n_p``, ``i h <= s <= min((i + 1) h, l_p)``; it carries its
+    member's fields (a straight tension member: one ``N``, one ``lambda_e``),
+    so the geometry and stresses along a refined strip show as the user meshed
+    it.  Their points (the material points ``s = h, 2h, ...``) follow the
+    reference fronts.  The number of these cells grows with ``l_p`` (eq. 16:
+    never shrinks); the blocks before them keep their ids over a series.
 """
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .history import load_node, nodal_forces, prescribed_nodes
 
 KIND_ELEMENT, KIND_PEELED, KIND_ATTACHMENT, KIND_FRONT = range(4)
 
@@ -71,8 +82,8 @@ def series_arrays(result, increments=None):
     Xe = np.broadcast_to(m.X_e, (k, 3, npl))
     pts = np.concatenate((x, inner, Xe), axis=2)
     disp = np.concatenate((x - m.X, inner - Xe, np.zeros((k, 3, npl))), axis=2)
-    pn = prescribed_nodes(m)
-    R_all = nodal_forces(m, x, N)
+    pn = m.prescribed_nodes()
+    R_all = result.nodal_forces(rows)
     react = np.zeros_like(pts)
     react[:, :, pn] = R_all[:, :, pn]
     presc = np.zeros(pts.shape[2], dtype=np.int32)
@@ -80,7 +91,9 @@ def series_arrays(result, increments=None):
 
     # cells
     ids = np.arange(npl, dtype=np.int32)
-    cells = [("line", m.t.T.astype(np.int32))]
+    conn = m.t.T.astype(np.int32)
+    conn[pe, 1] = nn + ids                      # the element ends where its peeled part starts
+    cells = [("line", conn)]
     if npl:
         cells += [("line", np.column_stack((fn, nn + ids)).astype(np.int32)),
                   ("vertex", (nn + npl + ids)[:, None].astype(np.int32)),
@@ -128,7 +141,7 @@ def series_arrays(result, increments=None):
         direction[ne:] = np.tile(m.n_p.T, (3, 1))
         cell_data["peel_direction"] = rep(direction)
 
-    ln = load_node(m)
+    ln = m.load_node()
     col = np.nonzero(pn == ln)[0][0]
     field_data = {
         "increment": (rows + getattr(result, "first_row", 0)).astype(np.int32)[:, None],
@@ -145,11 +158,84 @@ def series_arrays(result, increments=None):
         field_data[f"{q}_unit"] = np.broadcast_to(np.array(code, np.int32), (k, len(code)))
     for name, v in vtk_fields().items():
         field_data[name] = np.broadcast_to(np.array(v, dtype=np.int32), (k, len(v)))
+    cell_data["peeled_segment"] = rep(np.full(ne + 3 * npl if npl else ne, -1, np.int32))
     return dict(rows=rows, points=np.transpose(pts, (0, 2, 1)), cells=cells,
                 point_data={"displacement": np.transpose(disp, (0, 2, 1)),
                             "reaction_force": np.transpose(react, (0, 2, 1)),
                             "prescribed": rep(presc)},
-                cell_data=cell_data, field_data=field_data)
+                cell_data=cell_data, field_data=field_data,
+                peel=dict(l_p=lp, h=m.l0[pe], inner=inner, front=x_front,
+                          X_e=m.X_e, n_p=m.n_p, inner_id=nn + ids, front_id=fn,
+                          elem=pe, n_elems=ne))
+
+
+def peel_subdivisions(l_p: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """Number of peeled elements of each strip: ``ceil(l_p / h)`` (0 while
+    ``l_p = 0``; a last part shorter than ``1e-9 h`` is not an element).
+
+    >>> peel_subdivisions(np.array([0.0, 2.5, 3.0, 3.0 + 1e-12]), np.ones(4))
+    array([0, 3, 3, 3])
+    """
+    return np.ceil(l_p / h - 1e-9).clip(0).astype(np.int64)
+
+
+def refined_peel(peel: dict, j: int, n_sub: np.ndarray, base: int) -> dict:
+    """The peeled elements of row ``j`` (``n_sub`` per strip, their points
+    numbered from ``base``): ``points (p, 3)``, ``displacement (p, 3)``,
+    ``cells (c, 2)``, ``member (c,)`` (the element whose fields each carries)
+    and ``segment (c,)`` (``i``: the material ``i h <= s <= (i + 1) h``).  A
+    cell beyond the current ``l_p`` (fixed topologies) has zero length at
+    the front."""
+    lp, h = peel["l_p"][j], peel["h"]
+    inner, front = peel["inner"][j], peel["front"][j]
+    npl = lp.size
+    strip = np.repeat(np.arange(npl), n_sub)
+    first = np.cumsum(n_sub) - n_sub
+    i = np.arange(strip.size) - first[strip]
+    npt = np.maximum(n_sub - 1, 0)
+    pstrip = np.repeat(np.arange(npl), npt)
+    pfirst = np.cumsum(npt) - npt
+    s = np.minimum((1 + np.arange(pstrip.size) - pfirst[pstrip]) * h[pstrip], lp[pstrip])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        frac = np.where(lp[pstrip] > 0, s / lp[pstrip], 1.0)
+    pts = inner[:, pstrip] + frac * (front - inner)[:, pstrip]
+    ref = peel["X_e"][:, pstrip] + s * peel["n_p"][:, pstrip]   # where it was bonded
+    start = np.where(i == 0, peel["inner_id"][strip], base + pfirst[strip] + i - 1)
+    end = np.where(i == n_sub[strip] - 1, peel["front_id"][strip], base + pfirst[strip] + i)
+    return dict(points=pts.T, displacement=(pts - ref).T,
+                cells=np.column_stack((start, end)).astype(np.int32),
+                member=peel["elem"][strip], segment=i.astype(np.int32))
+
+
+def row_mesh(arr: dict, j: int, n_sub: "np.ndarray | None" = None):
+    """Points, cells, point, cell and field data of row ``j`` of
+    :func:`series_arrays`, with the peeled parts refined (``n_sub`` per strip:
+    default the row's own :func:`peel_subdivisions`)."""
+    points = arr["points"][j]
+    point_data = {k: v[j] for k, v in arr["point_data"].items()}
+    cell_data = {k: v[j] for k, v in arr["cell_data"].items()}
+    cells = list(arr["cells"])
+    peel = arr["peel"]
+    if peel["l_p"].shape[1]:
+        if n_sub is None:
+            n_sub = peel_subdivisions(peel["l_p"][j], peel["h"])
+        r = refined_peel(peel, j, n_sub, points.shape[0])
+        if r["cells"].shape[0]:
+            points = np.vstack((points, r["points"]))
+            for k, v in point_data.items():
+                extra = r["displacement"] if k == "displacement" else np.zeros(
+                    (r["points"].shape[0],) + v.shape[1:], v.dtype)
+                point_data[k] = np.concatenate((v, extra))
+            cells.append(("line", r["cells"]))
+            for k, v in cell_data.items():
+                if k == "peeled_segment":
+                    extra = r["segment"]
+                elif k == "peeled":
+                    extra = np.ones(r["member"].size, v.dtype)
+                else:
+                    extra = v[r["member"]]          # the member's own values
+                cell_data[k] = np.concatenate((v, extra))
+    return points, cells, point_data, cell_data, {k: v[j] for k, v in arr["field_data"].items()}
 
 
 def _split(values, cells):
@@ -229,10 +315,7 @@ def write_vtk(result, path_prefix, increments=None):
     files = []
     for j, row in enumerate(arr["rows"]):
         name = f"{prefix.name}_{row:0{width}d}.vtu"
-        _write_vtu(prefix.parent / name, arr["points"][j], arr["cells"],
-                   {k: v[j] for k, v in arr["point_data"].items()},
-                   {k: v[j] for k, v in arr["cell_data"].items()},
-                   {k: v[j] for k, v in arr["field_data"].items()})
+        _write_vtu(prefix.parent / name, *row_mesh(arr, j))
         files.append(name)
     return write_pvd(prefix.parent / f"{prefix.name}.pvd", files, result.t[arr["rows"]])
 
@@ -275,20 +358,29 @@ def write_xdmf(result, path, increments=None):
     if path.suffix != ".xdmf":
         path = path.with_suffix(".xdmf")
     arr = series_arrays(result, increments)
-    ref = arr["points"][0] - arr["point_data"]["displacement"][0]
-    # one block of line cells (elements, then peeled parts): meshio's XDMF
-    # writer mangles mixed line/vertex topologies; fronts and attachment
-    # points are points of the mesh all the same
-    lines = [c for c in arr["cells"] if c[0] == "line"]
-    nl = sum(c[1].shape[0] for c in lines)
-    cells = [("line", np.vstack([c[1] for c in lines]))]
+    peel = arr["peel"]
+    # one fixed topology: the peeled elements of the largest l_p in the series
+    # (those not peeled yet in a row have zero length at its front)
+    n_fixed = (peel_subdivisions(peel["l_p"].max(axis=0), peel["h"])
+               if peel["l_p"].shape[1] else None)
+    rows = [row_mesh(arr, j, n_fixed) for j in range(arr["rows"].size)]
+    pts0, cells0, pd0 = rows[0][0], rows[0][1], rows[0][2]
+    ref = pts0 - pd0["displacement"]
+    # one block of line cells (elements, peeled parts, peeled elements):
+    # meshio's XDMF writer mangles mixed line/vertex topologies; fronts and
+    # attachment points are points of the mesh all the same
+    sizes = [c[1].shape[0] for c in cells0]
+    bounds = np.cumsum([0] + sizes)
+    keep = np.concatenate([np.arange(bounds[b], bounds[b + 1])
+                           for b, c in enumerate(cells0) if c[0] == "line"])
+    cells = [("line", np.vstack([c[1] for c in cells0 if c[0] == "line"]))]
     with contextlib.redirect_stdout(io.StringIO()):
         with meshio.xdmf.TimeSeriesWriter(path, data_format="XML") as w:
             w.write_points_cells(ref, cells)
             for j, row in enumerate(arr["rows"]):
+                _, _, pd, cd, _ = rows[j]
                 w.write_data(float(result.t[row]),
-                             point_data={k: np.ascontiguousarray(v[j])
-                                         for k, v in arr["point_data"].items()},
-                             cell_data={k: [np.ascontiguousarray(v[j][:nl])]
-                                        for k, v in arr["cell_data"].items()})
+                             point_data={k: np.ascontiguousarray(v) for k, v in pd.items()},
+                             cell_data={k: [np.ascontiguousarray(v[keep])]
+                                        for k, v in cd.items()})
     return path

@@ -20,7 +20,9 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-FILES = [ROOT / "README.md"] + sorted((ROOT / "docs").glob("*.md"))
+# docs/api.md is generated from the docstrings, whose examples run as doctests
+FILES = [ROOT / "README.md"] + sorted(f for f in (ROOT / "docs").glob("*.md")
+                                      if f.name != "api.md")
 _BLOCK = re.compile(r"(<!-- docs-test: skip: (?P<why>[^>]*?) -->\s*\n)?"
                     r"^```(?P<lang>[a-z]*)[ \t]*\n(?P<code>.*?)^```[ \t]*$",
                     re.M | re.S)
@@ -80,3 +82,10 @@ def test_skipped_blocks_say_why():
     skipped = [p.values[2] for p in blocks() if p.values[2] is not None]
     assert all(len(why) > 10 for why in skipped), skipped
     assert len(skipped) <= 3                   # the exception, not the rule
+
+
+def test_api_page_is_current():
+    """docs/api.md is generated from the docstrings (python docs/make_api.py)."""
+    p = subprocess.run([sys.executable, str(ROOT / "docs" / "make_api.py"), "--check"],
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
