@@ -137,11 +137,16 @@ def _frame(path):
     lines = np.vstack([c.data for c in m.cells if c.type == "line"])
     verts = np.concatenate([c.data[:, 0] for c in m.cells if c.type == "vertex"]
                            or [np.zeros(0, int)])
-    cd = {k: np.concatenate(v) for k, v in m.cell_data.items()}
     nl = lines.shape[0]
+
+    def blocks(kind):
+        """Cell data of the blocks of one cell type, in file order (the
+        refined peeled elements are a line block after the vertex blocks)."""
+        return {k: np.concatenate([b for b, c in zip(v, m.cells) if c.type == kind]
+                                  or [np.zeros(0)])
+                for k, v in m.cell_data.items()}
     return dict(points=m.points, lines=lines, verts=verts, nl=nl,
-                line_data={k: v[:nl] for k, v in cd.items()},
-                vert_data={k: v[nl:] for k, v in cd.items()},
+                line_data=blocks("line"), vert_data=blocks("vertex"),
                 field={k: np.ravel(v) for k, v in m.field_data.items()})
 
 

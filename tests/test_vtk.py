@@ -277,3 +277,25 @@ def test_peeled_points_are_material_points(tmp_path):
     np.testing.assert_allclose(ref, np.hstack(got).T, atol=1e-12)
     # and they sit on the substrate's normal side of nothing: z = 0 before peeling
     assert np.all(np.abs(ref[:, 2]) <= 1e-12)
+
+
+def test_render_frame_reads_the_refined_blocks(tmp_path):
+    """The renderer's reader takes line and vertex data block by block: the
+    refined peeled elements (a line block after the vertices) keep their own
+    kind and force, the vertices are the attachment points and fronts."""
+    from skfem_peel.render import _frame
+
+    scene, apex, arms, _ = double_peel("III", segments=4)
+    res = sp.solve(scene, increments=10)
+    write_vtk(res, tmp_path / "run", increments=[-1])
+    f = _frame(tmp_path / "run_0010.vtu")
+    m = res.model
+    kind = f["line_data"]["cell_kind"]
+    assert f["lines"].shape[0] == kind.size > m.nelems + m.npeel       # refined cells
+    assert set(np.unique(kind)) == {0, 1}
+    assert sorted(f["vert_data"]["cell_kind"].tolist()) == [2] * m.npeel + [3] * m.npeel
+    strip = f["line_data"]["strip_id"]
+    for s in m.peel_strip:
+        sel = (strip == s) & (f["line_data"]["peeled_segment"] >= 0)
+        assert sel.sum() > 0
+        assert np.all(f["line_data"]["axial_force"][sel] == res.strip_force(s)[-1])
