@@ -212,10 +212,13 @@ class Instrument:
             peel.phi_and_slope = phi_counted
             solver.return_map = rm_counted
             self._undo += [(peel, "phi_and_slope", phi_orig), (solver, "return_map", rm_orig)]
-        for fn in ("return_map", "member_state", "internal_forces", "tangent_blocks",
-                   "peel_tangent_correction"):
+        from skfem_peel import truss
+        for fn in ("return_map", "member_state", "internal_forces", "peel_tangent_correction"):
             self._wrap(solver, fn, fn)
-        self._wrap(assembly.Pattern, "assemble", "Pattern.assemble")
+        # the tangent: Pattern.assemble_state calls truss.tangent_blocks (NumPy
+        # path; the compiled path fuses the blocks into the assembly)
+        self._wrap(truss, "tangent_blocks", "tangent_blocks")
+        self._wrap(assembly.Pattern, "assemble_state", "Pattern.assemble")
         self._wrap(assembly.Tangent, "_gather", "Tangent.gather")
         self._wrap(linsolve.LinearSolver, "solve", "linear_solve")
         self._wrap(linsolve.LinearSolver, "solve_spd", "linear_solve")
@@ -250,7 +253,8 @@ class Instrument:
         g = self.t.get
         total = total - g("setup", 0.0)
         kernel = sum(g(k, 0.0) for k in self.KERNEL)
-        assembly = sum(g(k, 0.0) for k in self.ASSEMBLY)
+        # Pattern.assemble includes the tangent_blocks it calls (kernel)
+        assembly = sum(g(k, 0.0) for k in self.ASSEMBLY) - g("tangent_blocks", 0.0)
         linear = max(g("linear_solve", 0.0) - g("Tangent.gather", 0.0), 0.0)
         rmap = g("return_map", 0.0)
         return dict(kernel=kernel, assembly=assembly, linear=linear, return_map=rmap,

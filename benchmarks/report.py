@@ -242,13 +242,15 @@ def markdown(res, figs, outdir):
 
 def write(res, outdir, dpi=90):
     """Figures into ``outdir/figures``, then ``outdir/RESULTS.md``, keeping the
-    section solver_study.py owns (its results come from another run)."""
+    sections solver_study.py and kernels.py own (their results come from
+    other runs)."""
     from solver_report import BEGIN, END
     outdir = Path(outdir)
     figs = plots.draw(res, outdir / "figures", dpi)
     md, path = markdown(res, figs, outdir), outdir / "RESULTS.md"
     old = path.read_text() if path.exists() else ""
-    if BEGIN in old and END in old:
-        md = md.rstrip() + "\n\n" + old[old.index(BEGIN):old.index(END) + len(END)] + "\n"
+    for begin, end in ((BEGIN, END), ("<!-- kernels:begin -->", "<!-- kernels:end -->")):
+        if begin in old and end in old:
+            md = md.rstrip() + "\n\n" + old[old.index(begin):old.index(end) + len(end)] + "\n"
     path.write_text(md)
     return path, figs

@@ -36,11 +36,24 @@ def scene(levels, du, increments, j_total=1.0):
 
 
 def warm_up(backend):
-    """Import and exercise every code path once (first-call costs excluded)."""
+    """Import and exercise every code path once (first-call costs excluded):
+    with the compiled kernels in use, they are loaded (or compiled) here."""
+    import os
+
     import skfem_peel as sp
+    from skfem_peel import fast
     sc, _ = scene(2, 0.1, 6)
-    sp.solve(sc, increments=6, tension_only="slack", store="history",
-             linear_solver=backend)
+    before = os.environ.get("SKFEM_PEEL_KERNEL")
+    if fast.mode() != "numpy" and fast.available():
+        os.environ["SKFEM_PEEL_KERNEL"] = "numba"      # the tiny scene: compiled path too
+    try:
+        sp.solve(sc, increments=6, tension_only="slack", store="history",
+                 linear_solver=backend)
+    finally:
+        if before is None:
+            os.environ.pop("SKFEM_PEEL_KERNEL", None)
+        else:
+            os.environ["SKFEM_PEEL_KERNEL"] = before
 
 
 def measure(model, increments, backend, progress=False):

@@ -33,6 +33,7 @@ SECTIONS = [
      ["phi_paper", "phi_consistent", "return_map", "front_kinematics"]),
     ("ParaView and XDMF output", "skfem_peel.vtk",
      ["write_vtk", "write_xdmf", "peel_subdivisions", "read_mesh"]),
+    ("Compiled kernels (the fast extra)", "skfem_peel.fast", ["enabled", "mode", "available"]),
     ("Errors", "skfem_peel.errors", ["SceneError", "SolveError"]),
 ]
 

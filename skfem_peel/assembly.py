@@ -56,6 +56,7 @@ class Pattern:
             shape=(nfn, nel)).tocsr()
         # elements between two free nodes (off-diagonal blocks)
         self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0]
+        self.t0, self.t1 = np.ascontiguousarray(t[0]), np.ascontiguousarray(t[1])
         nint = internal.size
         self.nsrc = 9 * (nfn + nint)
         # every entry: (row, col, source); diagonal blocks first
@@ -114,14 +115,35 @@ class Pattern:
         src = np.empty(self.nsrc)
         diag = src[:9 * self.nfn].reshape(self.nfn, 9)
         diag[...] = self.incidence @ k9.T                      # sum of k at each node
-        if ss_extra is not None and start_nodes is not None and len(start_nodes):
-            fp = self.fpos[start_nodes]
-            ok = np.nonzero(fp >= 0)[0]
-            inc = csr_matrix((np.ones(ok.size), (fp[ok], ok)),
-                             shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
-            diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
         np.negative(k9[:, self.internal].T, out=src[9 * self.nfn:].reshape(-1, 9))
+        self._add_node_blocks(src, ss_extra, start_nodes)
         return Tangent(self, src, symmetric)
+
+    def assemble_state(self, ms, N_floor, ss_extra=None, start_nodes=None, symmetric=True):
+        """:meth:`assemble` of the blocks :func:`skfem_peel.truss.tangent_blocks`
+        makes of the member state ``ms`` (compiled in one pass with the
+        ``fast`` extra: the blocks are never stored)."""
+        from . import fast
+
+        if not fast.enabled(self.t0.size):
+            from .truss import tangent_blocks
+            return self.assemble(tangent_blocks(ms, N_floor), ss_extra, start_nodes, symmetric)
+        src = np.empty(self.nsrc)
+        fast.tangent_sources(ms, N_floor, self, src)
+        self._add_node_blocks(src, ss_extra, start_nodes)
+        return Tangent(self, src, symmetric)
+
+    def _add_node_blocks(self, src, ss_extra, start_nodes):
+        """Add the blocks ``ss_extra`` (3, 3, m) to the diagonal blocks of
+        ``start_nodes`` (repeated nodes summed)."""
+        if ss_extra is None or start_nodes is None or not len(start_nodes):
+            return
+        diag = src[:9 * self.nfn].reshape(self.nfn, 9)
+        fp = self.fpos[start_nodes]
+        ok = np.nonzero(fp >= 0)[0]
+        inc = csr_matrix((np.ones(ok.size), (fp[ok], ok)),
+                         shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
+        diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
 
     def matrix(self, k, ss_extra=None, start_nodes=None):
         """The full CSR matrix of :meth:`assemble` (``start_nodes``: the nodes

@@ -7,6 +7,8 @@ junction TO the front and ``c = n_p . n`` (eq. 15).
 """
 import numpy as np
 
+from . import fast
+
 
 def front_kinematics(x_s, X_e, n_p, l0, l_p):
     """Current length, direction, ``c`` and elastic stretch of peeling members."""
@@ -104,6 +106,10 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     trial ``phi``.
     """
     Jb_n, _ = adhesion.Jb(members, l_p_n)
+    if (not adhesion.any_profile and phi_fn in (phi_paper, phi_consistent)
+            and fast.enabled(l_p_n.size)):                     # the same, compiled
+        return fast.return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb_n, phi_fn is phi_paper,
+                               tension_only, l_p0, rtol, maxiter)
     l, _, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p_n)
     phi_trial = phi_fn(lam_e, c, EA, Jb_n)[0]                  # eq. 15, trial
     l_p = l_p_n.copy()

@@ -28,7 +28,7 @@ from typing import Optional
 import numpy as np
 
 from .assembly import Pattern, Tangent
-from .truss import MemberState, internal_forces, member_state, peel_tangent_correction, tangent_blocks
+from .truss import MemberState, internal_forces, member_state, peel_tangent_correction
 from .linsolve import LinearSolver
 from .peel import criterion, return_map
 
@@ -266,7 +266,6 @@ class Problem:
         ms = ev.ms
         if taut is not None and len(taut):
             ms = ms.taut(taut, self.EA, self.anticipated_force(ev, taut))
-        k = tangent_blocks(ms, self.N_floor)
         corr, nodes = None, None
         idx = np.nonzero(ev.moving)[0]
         if idx.size:
@@ -278,7 +277,7 @@ class Problem:
                                            dJb, self.phi_fn, np.arange(idx.size))
         symmetric = corr is None or self.formulation == "consistent"
         assert self.pattern is not None, "no free DOF: nothing to assemble"
-        return self.pattern.assemble(k, corr, nodes, symmetric)
+        return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
 
     def second_order_forces(self, ev: Evaluation, du: np.ndarray, taut=None) -> np.ndarray:
         """Residual at the free DOFs that the step ``du`` adds at second order

@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Callable, Optional, Union
 
 import numpy as np
 
-from . import limits
+from . import fast, limits
 from .errors import SceneError, show
 from .iterate import Settings, Stats
 from .options import OPTIONS, check
@@ -140,6 +140,10 @@ def solve(scene: Union[Scene, Model], increments: int = _D["increments"], formul
                 linear_solver=linear_solver, store=store, rtol=rtol,
                 force_rtol=force_rtol, substrate=substrate)
     a = {k: check(k, v) for k, v in args.items()}
+    try:
+        fast.enabled(1)                       # SKFEM_PEEL_KERNEL is readable
+    except (ValueError, ImportError) as exc:
+        raise SceneError(str(exc)) from None
     for name, fn in (("callback", callback), ("on_row", on_row)):
         if fn is not None and not callable(fn):
             raise SceneError(f"{name} = {show(fn)}: expected a callable or None")

@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from . import fast
 from .peel import front_kinematics
 
 EYE = np.eye(3)[:, :, None]
@@ -80,6 +81,9 @@ def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
     >>> float(ms.lambda_e[0]), round(float(ms.N[0]), 6)   # N = EA ln(2) / 2
     (2.0, 1.039721)
     """
+    if fast.enabled(t.shape[1]):                           # the same, compiled
+        return MemberState(*map(_frozen, fast.member_state_arrays(x, t, l0, EA,
+                                                                   l_p_elem, off)))
     # np.take keeps the (3, nelems) result C-contiguous (x[:, idx] would be
     # laid out transposed and make every later (3, 3, nelems) array strided)
     d = np.take(x, t[1], axis=1) - np.take(x, t[0], axis=1)
@@ -106,6 +110,8 @@ def internal_forces(N: np.ndarray, n: np.ndarray, t: np.ndarray, nnodes: int) ->
     """Assembled internal force ``(3, nnodes)`` of axial forces ``N`` along
     ``n``: ``-N n`` at element starts, ``+N n`` at ends (the energy gradient,
     equal to the reaction at a prescribed node)."""
+    if fast.enabled(t.shape[1]):
+        return fast.internal_forces(N, n, t, nnodes)
     fn = N * n
     R = np.empty((3, nnodes))
     for c in range(3):  # three components, not a loop over members

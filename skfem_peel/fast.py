@@ -1,0 +1,114 @@
+"""Compiled kernels (the ``fast`` extra: numba) for the hot loops of an iteration.
+
+The NumPy kernels of :mod:`skfem_peel.truss` and :mod:`skfem_peel.assembly`
+are the reference; these do the same arithmetic in one pass over the members
+(no temporaries) and are tested against them (``tests/test_fast.py``).  They
+are used when numba is installed, the model has at least :data:`MIN_MEMBERS`
+members (below that the NumPy path costs less than a call's overhead) and
+``SKFEM_PEEL_KERNEL`` is not ``numpy``:
+
+* ``SKFEM_PEEL_KERNEL=numpy`` — always the NumPy kernels;
+* ``SKFEM_PEEL_KERNEL=numba`` — the compiled ones at any size (an error if
+  numba is missing);
+* unset or ``auto`` — compiled ones for large models when numba is there.
+
+The first call compiles (about a second per kernel; numba caches the machine
+code on disk, so later processes start at once).
+"""
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+#: Smallest model (members) the compiled kernels are used for under "auto".
+MIN_MEMBERS = 20000
+
+_KERNELS: dict = {}                      # compiled on first use (numba imports late)
+
+
+def available() -> bool:
+    """Whether numba is installed (it is imported only when a kernel runs)."""
+    if "available" not in _KERNELS:
+        import importlib.util
+        _KERNELS["available"] = importlib.util.find_spec("numba") is not None
+    return _KERNELS["available"]
+
+
+def mode() -> str:
+    """"numpy", "numba" or "auto" (``SKFEM_PEEL_KERNEL``)."""
+    m = os.environ.get("SKFEM_PEEL_KERNEL", "auto").strip().lower() or "auto"
+    if m not in ("numpy", "numba", "auto"):
+        raise ValueError(f"SKFEM_PEEL_KERNEL = {m!r}: expected numpy, numba or auto")
+    return m
+
+
+def enabled(n_members: int) -> bool:
+    """Whether the compiled kernels serve a model of ``n_members``.
+
+    >>> import os
+    >>> os.environ["SKFEM_PEEL_KERNEL"] = "numpy"; enabled(10**6)
+    False
+    >>> del os.environ["SKFEM_PEEL_KERNEL"]; enabled(10)       # small: NumPy
+    False
+    """
+    m = mode()
+    if m == "numpy" or (m == "auto" and n_members < MIN_MEMBERS):
+        return False
+    if not available():
+        if m == "numba":
+            raise ImportError("SKFEM_PEEL_KERNEL=numba needs numba: "
+                              "pip install 'skfem-peel[fast]'")
+        return False
+    return True
+
+
+def _kernels():
+    """The compiled kernels (numba imported, and the kernels compiled or read
+    from numba's cache, on first use)."""
+    if "module" not in _KERNELS:
+        from . import _kernels as k
+        _KERNELS["module"] = k
+    return _KERNELS["module"]
+
+
+def member_state_arrays(x, t, l0, EA, l_p_elem, off):
+    """The arrays of :func:`skfem_peel.truss.member_state`, compiled."""
+    ne = t.shape[1]
+    out = (np.empty(ne), np.empty((3, ne)), np.empty(ne), np.empty(ne), np.empty(ne),
+           np.empty(ne), np.empty(ne, dtype=bool))
+    _kernels().member_state(np.ascontiguousarray(x, dtype=float), t[0], t[1], l0, EA, l_p_elem,
+                            np.zeros(ne, bool) if off is None else off, *out)
+    return out
+
+
+def internal_forces(N, n, t, nnodes):
+    """:func:`skfem_peel.truss.internal_forces`, compiled."""
+    R = np.empty((3, nnodes))
+    _kernels().internal_forces(N, np.ascontiguousarray(n), t[0], t[1], R)
+    return R
+
+
+def tangent_sources(ms, N_floor, pattern, src):
+    """Fill the sources of :meth:`skfem_peel.assembly.Pattern.assemble`
+    (diagonal blocks, then the off-diagonal ones) from the member state, in
+    one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
+    never stored."""
+    _kernels().tangent_sources(ms.N, ms.dN_dl, ms.l, np.ascontiguousarray(ms.n),
+                               float(N_floor), pattern.t0, pattern.t1, pattern.fpos,
+                               pattern.internal, pattern.nfn, src)
+
+
+def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol, maxiter):
+    """:func:`skfem_peel.peel.return_map` on a uniform substrate, compiled:
+    ``(l_p, active, moving, phi_trial)``."""
+    m = l_p_n.size
+    out = (np.empty(m), np.empty(m, bool), np.empty(m, bool), np.empty(m))
+    c = np.ascontiguousarray
+    _kernels().return_map(c(x_s, dtype=float), c(X_e), c(n_p), c(l0, dtype=float),
+                          c(l_p_n, dtype=float), c(EA, dtype=float), c(Jb, dtype=float),
+                          bool(paper), bool(tension_only),
+                          np.zeros(m) if l_p0 is None else c(l_p0, dtype=float),
+                          l_p0 is not None, float(rtol), int(maxiter), *out)
+    return out
+

@@ -1,0 +1,129 @@
+"""The compiled kernels of the ``fast`` extra (numba) against the NumPy
+reference kernels, at random stretched, slack, detached and peeled states,
+and whole solves with either (same histories to round-off)."""
+import numpy as np
+import pytest
+
+import skfem_peel as sp
+from skfem_peel import fast
+from skfem_peel.assembly import Pattern
+from skfem_peel.truss import internal_forces, member_state, tangent_blocks
+
+pytest.importorskip("numba")
+
+
+def _state(seed, levels=3):
+    """A branched hierarchy with every node moved at random: members taut,
+    slack, some detached, random peel lengths."""
+    rng = np.random.default_rng(seed)
+    scene, _ = sp.build.hierarchy(levels, branching=3)
+    m = scene.compile()
+    x = m.X * rng.uniform(0.9, 1.3) + rng.normal(scale=0.3, size=m.X.shape)
+    lp = np.zeros(m.nelems)
+    lp[m.peel_elem] = rng.uniform(0.0, 1.0, m.npeel)
+    off = np.zeros(m.nelems, bool)
+    off[m.peel_elem[rng.random(m.npeel) < 0.1]] = True
+    return m, x, lp, off
+
+
+@pytest.fixture
+def kernel(monkeypatch):
+    def use(name):
+        monkeypatch.setenv("SKFEM_PEEL_KERNEL", name)
+    return use
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_member_state_and_forces_match_numpy(seed, kernel):
+    m, x, lp, off = _state(seed)
+    EA = m.E * m.A
+    kernel("numpy")
+    ref = member_state(x, m.t, m.l0, EA, lp, off)
+    R_ref = internal_forces(ref.N, ref.n, m.t, m.nnodes)
+    kernel("numba")
+    got = member_state(x, m.t, m.l0, EA, lp, off)
+    assert ref.slack.any() and (~ref.slack).any() and off.any()
+    for name in ("l", "n", "l_star", "lambda_e", "N", "dN_dl"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=1e-14,
+                                   atol=1e-300, err_msg=name)
+    np.testing.assert_array_equal(got.slack, ref.slack)
+    R = internal_forces(got.N, got.n, m.t, m.nnodes)
+    np.testing.assert_allclose(R, R_ref, rtol=1e-13, atol=1e-15 * np.abs(R_ref).max())
+    with pytest.raises(ValueError):
+        got.N[0] = 1.0                               # read-only like the reference
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_tangent_assembly_matches_numpy(seed, kernel):
+    m, x, lp, off = _state(seed)
+    EA = m.E * m.A
+    kernel("numpy")
+    ms = member_state(x, m.t, m.l0, EA, lp, off)
+    pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size)
+    floor = 1e-3 * float(EA.min())
+    ref = pat.assemble(tangent_blocks(ms, floor)).full.toarray()
+    extra = np.random.default_rng(seed).normal(size=(3, 3, 4))
+    nodes = m.t[0, m.peel_elem[:4]]
+    ref_x = pat.assemble(tangent_blocks(ms, floor), extra, nodes, False).full.toarray()
+    kernel("numba")
+    got = pat.assemble_state(ms, floor).full.toarray()
+    got_x = pat.assemble_state(ms, floor, extra, nodes, False).full.toarray()
+    np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-14 * np.abs(ref).max())
+    np.testing.assert_allclose(got_x, ref_x, rtol=1e-13, atol=1e-14 * np.abs(ref_x).max())
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_solves_agree(formulation, kernel):
+    """The same hierarchy solved with either kernel: the same history to
+    round-off (the iterations see the same numbers)."""
+    scene, info = sp.build.hierarchy(4, branching=3, J=1.0 / 243, delta=1.0)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        res = sp.solve(scene, increments=8, formulation=formulation, tension_only="slack")
+        assert res.ok, res.message
+        out[name] = res
+    a, b = out["numpy"], out["numba"]
+    assert a.newton_iterations == b.newton_iterations
+    np.testing.assert_allclose(b.peel_length, a.peel_length, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(b.reactions, a.reactions, rtol=1e-9, atol=1e-12)
+
+
+def test_kernel_choice(monkeypatch):
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numpy")
+    assert not fast.enabled(10 ** 7)
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "auto")
+    assert not fast.enabled(fast.MIN_MEMBERS - 1) and fast.enabled(fast.MIN_MEMBERS)
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "bogus")
+    with pytest.raises(ValueError, match="SKFEM_PEEL_KERNEL"):
+        fast.enabled(1)
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+@pytest.mark.parametrize("warm", [False, True])
+def test_return_map_matches_numpy(formulation, warm, kernel):
+    """Random junction positions over the fronts of a hierarchy: the same
+    peel lengths, active and moving sets, trial phi."""
+    from skfem_peel.peel import criterion, return_map
+
+    rng = np.random.default_rng(3)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pe = m.peel_elem
+    l_p_n = rng.uniform(0.0, 0.5, m.npeel)
+    x_s = m.X[:, m.t[0, pe]] + rng.normal(scale=0.8, size=(3, m.npeel)) + [[0], [0], [0.5]]
+    EA = (m.E * m.A)[pe]
+    l_p0 = l_p_n + rng.uniform(0.0, 0.3, m.npeel) if warm else None
+    args = (x_s, m.X_e, m.n_p, m.l0[pe], l_p_n, EA, m.adhesion, np.arange(m.npeel),
+            criterion(formulation))
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = return_map(*args, tension_only=True, l_p0=l_p0)
+    (lp_a, act_a, mov_a, phi_a), (lp_b, act_b, mov_b, phi_b) = out["numpy"], out["numba"]
+    assert 0 < act_a.sum() < m.npeel                 # some peel, some do not
+    np.testing.assert_array_equal(act_b, act_a)
+    np.testing.assert_array_equal(mov_b, mov_a)
+    np.testing.assert_allclose(phi_b, phi_a, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(lp_b, lp_a, rtol=1e-11, atol=1e-12)
+    assert np.all(lp_b >= l_p_n)                     # eq. 16
