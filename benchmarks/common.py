@@ -162,7 +162,9 @@ class Instrument:
         """One-time cost: ``Problem.__init__`` (sparsity pattern, ...)."""
         return self.t.get("setup", 0.0)
 
-    KERNEL = ("member_state", "tangent_blocks", "peel_tangent_correction")
+    #: ``fused_evaluate``: the compiled one-call evaluation (fast extra): its
+    #: return map and internal forces are counted with the kernel
+    KERNEL = ("member_state", "tangent_blocks", "peel_tangent_correction", "fused_evaluate")
     ASSEMBLY = ("internal_forces", "Pattern.assemble", "Tangent.gather")
 
     def __init__(self, count_return_map=False):
@@ -218,6 +220,8 @@ class Instrument:
         # the tangent: Pattern.assemble_state calls truss.tangent_blocks (NumPy
         # path; the compiled path fuses the blocks into the assembly)
         self._wrap(truss, "tangent_blocks", "tangent_blocks")
+        from skfem_peel import fast
+        self._wrap(fast, "evaluate", "fused_evaluate")
         self._wrap(assembly.Pattern, "assemble_state", "Pattern.assemble")
         self._wrap(assembly.Tangent, "_gather", "Tangent.gather")
         self._wrap(linsolve.LinearSolver, "solve", "linear_solve")

@@ -49,7 +49,13 @@ def run(quick=False):
                                  status=r["status"]))
                 print(window, lev, kernel, f"{r['per_iteration'] / d['members'] * 1e9:.0f} "
                       "ns/member/it", file=sys.stderr)
-    out = dict(machine=common.machine(), rows=rows)
+    memory = []
+    for kernel in ("numpy", "numba"):
+        lev = 7 if quick else 9
+        d = common.run_json([str(HERE / "memory.py"), "--levels", str(lev)], timeout=1800,
+                            env={"SKFEM_PEEL_KERNEL": kernel})
+        memory.append(dict(d, kernel=kernel))
+    out = dict(machine=common.machine(), rows=rows, memory=memory)
     OUT.write_text(json.dumps(out, indent=1))
     return out
 
@@ -70,15 +76,18 @@ def exponent(rows, window, kernel, n_min=1e5):
 def section(res):
     rows = res["rows"]
     L = ["## 5. Compiled kernels (the `fast` extra, issue #11)", "",
-         "`skfem_peel.fast`: numba kernels for the member state (eqs. 9-13), the "
-         "internal forces, the tangent fused with its assembly (the 3x3 blocks are "
-         "never stored) and the return map on uniform substrates (eqs. 17-22); the "
+         "`skfem_peel.fast`: numba kernels for one evaluation in a single call (the "
+         "return map on uniform substrates, eqs. 17-22, the fronts, eq. 1, the member "
+         "state, eqs. 9-13, and the internal forces), and the tangent fused with its "
+         "assembly (the 3x3 blocks are never stored); the "
          "NumPy kernels stay the reference they are tested against "
          "(`tests/test_fast.py`) and the default without numba or below "
          "20 000 members.  Same scenes and protocol as section 2 (backend QDLDL, "
          "default malloc), both kernels side by side in this run, "
          "`python benchmarks/kernels.py`.  Costs in ns per member per Newton "
-         "iteration; the parts as in section 2.", "",
+         "iteration; the parts as in section 2, but that with the compiled kernels "
+         "an evaluation (return map, fronts, member state, forces) is one call, "
+         "counted as *kernel* (its return map and forces included).", "",
          "| window | members | kernel | its | ns/member/it | " + " | ".join(PARTS)
          + " | speed-up | peak RSS [MB] | model RSS [MB] |",
          "|---|---|---|---|---|" + "---|" * len(PARTS) + "---|---|---|"]
@@ -108,6 +117,26 @@ def section(res):
               f"({_ns(b, b['split']['linear'])}) and the Newton loop's own work "
               f"({_ns(b, b['split']['other'])}: line-search evaluations, norms, "
               "copies, the relaxation) are now the larger parts."]
+    mem = res.get("memory", [])
+    if mem:
+        L += ["", "Memory by part (resident set in MB after each stage, one process each, "
+              "`benchmarks/memory.py`; *peak* is the process's high-water mark so far):", "",
+              "| members | kernel | scene | model | problem (peak while built) | solve: peak "
+              "| peak per member [B] |", "|---|---|---|---|---|---|---|"]
+        for d in mem:
+            L.append(f"| {d['members']:,} | {d['kernel']} | {d['scene']['current']:.0f} | "
+                     f"{d['model']['current']:.0f} | {d['problem']['current']:.0f} "
+                     f"({d['problem']['peak']:.0f}) | {d['solve']['peak']:.0f} | "
+                     f"{d['solve']['peak'] * 2**20 / d['members']:.0f} |")
+        d = mem[-1]
+        base = d["problem"]["current"] * 2**20 / d["members"]
+        work = (d["solve"]["peak"] - d["problem"]["current"]) * 2**20 / d["members"]
+        L += ["", "The issue's memory target (store='history' at 10^6 members in <= 1 GB, "
+              "about 1 kB per member) is missed: scene, model and problem hold "
+              f"{base:.0f} B per member, the solve's working set (member states of the "
+              "iterate and its line-search trials, tangent sources, the CSC upper "
+              "triangle and the full CSR matrix for GMRES, QDLDL's factor and the copy "
+              f"`factors()` returns to check the pivots) adds {work:.0f} B."]
     try:                                  # section 2's number at the same size
         sc = json.loads((HERE / "results.json").read_text())
         old = [r for r in sc["scaling"]["onset"] if r.get("backend") == "qdldl"
@@ -119,9 +148,10 @@ def section(res):
         L += ["", f"Section 2 reports {_ns(o, o['median_run']['per_iteration'])} "
               f"ns/member/iteration at this size (NumPy kernels): that run used the "
               "tuned glibc malloc settings, which its own side-by-side table measures "
-              "slower than the defaults used here (section 2's own side-by-side table); "
-              "the NumPy row above is the comparison that counts (same run, same "
-              "settings, one after the other)."]
+              "slower than the defaults used here; the NumPy row above is the "
+              "comparison that counts (same run, same settings, one after the other).  "
+              "On this shared 2-core machine the absolute numbers move between runs "
+              "(CHANGELOG.md); the ratios within a run hold."]
     return "\n".join(L) + "\n"
 
 

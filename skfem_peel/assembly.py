@@ -59,28 +59,32 @@ class Pattern:
         self.t0, self.t1 = np.ascontiguousarray(t[0]), np.ascontiguousarray(t[1])
         nint = internal.size
         self.nsrc = 9 * (nfn + nint)
-        # every entry: (row, col, source); diagonal blocks first
+        # every entry: (row, col, source); diagonal blocks first (the smallest
+        # index type that holds them: the pattern's build is a solve's memory peak)
+        it = _index(max(n, self.nsrc) + 1)
+        rd = rd.astype(it)
         rdf = rd[:, fnodes]                                   # (3, nfn)
         rows = [rdf[_KI].T.ravel()]
         cols = [rdf[_KJ].T.ravel()]
-        srcs = [np.arange(9 * nfn)]
+        srcs = [np.arange(9 * nfn, dtype=it)]
         rs, re = rd[:, t[0, internal]], rd[:, t[1, internal]]  # (3, nint)
-        osrc = 9 * nfn + np.arange(9 * nint)
+        osrc = 9 * nfn + np.arange(9 * nint, dtype=it)
         for a, b in ((rs, re), (re, rs)):                     # (s, e) and (e, s) blocks
             rows.append(a[_KI].T.ravel())
             cols.append(b[_KJ].T.ravel())
             srcs.append(osrc)
         rows, cols, srcs = (np.concatenate(v) for v in (rows, cols, srcs))
+        del rdf, rs, re, osrc
         ok = (rows >= 0) & (cols >= 0)
         rows, cols, srcs = rows[ok], cols[ok], srcs[ok]
+        del ok
         order = np.lexsort((cols, rows))
         rows, cols, srcs = rows[order], cols[order], srcs[order]
+        del order
         first = np.ones(rows.size, bool)
         first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
-        slot = np.cumsum(first) - 1
         r, c = rows[first], cols[first]
         self.nnz = r.size
-        it = _index(max(n, self.nsrc) + 1)
         self.indices = c.astype(it)
         self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n)))).astype(
             _index(self.nnz + 1))
@@ -90,10 +94,11 @@ class Pattern:
             ([0], np.cumsum(np.bincount(r[lower], minlength=n)))).astype(_index(self.nnz + 1))
         self.direct = bool(np.all(first))                     # one source per slot
         if self.direct:
-            self.perm = srcs.astype(it)
+            self.perm = srcs
             self.lower_perm = self.perm[lower]
             self.gather = self.lower_gather = None
         else:                                                 # sum the sources of a slot
+            slot = np.cumsum(first) - 1
             self.gather = csr_matrix((np.ones(srcs.size), (slot, srcs)),
                                      shape=(self.nnz, self.nsrc))
             self.lower_gather = self.gather[np.nonzero(lower)[0]]

@@ -112,3 +112,26 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol
                           l_p0 is not None, float(rtol), int(maxiter), *out)
     return out
 
+
+
+def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
+    """:meth:`skfem_peel.problem.Problem.evaluate`'s return map, fronts,
+    member state and internal forces in one compiled call (uniform
+    substrates, the paper's or the consistent criterion); moves the fronts in
+    ``x``.  Returns ``(l_p, active, moving, member state arrays, R)``."""
+    m = problem.model
+    ne, npl = m.nelems, m.npeel
+    l_p, active, moving = np.empty(npl), np.empty(npl, bool), np.empty(npl, bool)
+    ms = (np.empty(ne), np.empty((3, ne)), np.empty(ne), np.empty(ne), np.empty(ne),
+          np.empty(ne), np.empty(ne, dtype=bool))
+    R = np.empty((3, m.nnodes))
+    Jb, _ = m.adhesion.Jb(problem.all_p, l_p_n)
+    _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
+                        problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
+                        problem.EA_p, np.ascontiguousarray(Jb, dtype=float),
+                        np.ascontiguousarray(l_p_n, dtype=float), detached,
+                        problem.formulation == "paper",
+                        np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
+                        l_p0 is not None, float(rtol), int(maxiter),
+                        l_p, active, moving, *ms, R)
+    return l_p, active, moving, ms, R

@@ -22,8 +22,10 @@ from typing import Dict, Optional, Tuple
 from .errors import SceneError
 
 #: Peak bytes per element while a scene is compiled (mesh, DOF numbering,
-#: mechanism check); measured 0.84-1.5 kB.
-COMPILE_BYTES_PER_ELEMENT = 1600
+#: mechanism check); measured 0.30-0.38 kB at 0.35-1.4 M members (the DOF
+#: numbering comes from skfem.assembly.Dofs: no Basis is evaluated).  Until
+#: then 0.84-1.5 kB.
+COMPILE_BYTES_PER_ELEMENT = 800
 #: Peak bytes per element of a solve's working set (state, kernels, tangent
 #: pattern, factorization); measured 0.7-2.5 kB (1.9 kB at 1.4 M members).
 SOLVE_BYTES_PER_ELEMENT = 2600

@@ -119,7 +119,8 @@ class Model:
 
 def compile_scene(scene: Scene) -> Model:
     """Validate and flatten ``scene`` into a :class:`Model` (vectorized)."""
-    from skfem import Basis, ElementLineP1, ElementVector
+    from skfem import ElementLineP1, ElementVector
+    from skfem.assembly import Dofs
 
     from .adhesion import Adhesion
     from .mesh import MeshLine3D
@@ -175,7 +176,9 @@ def compile_scene(scene: Scene) -> Model:
     L = np.sqrt(np.sum((Xb - Xa) ** 2, axis=0))
     l0 = (L / k)[elem_strip]
     mesh = MeshLine3D(X, t.astype(np.int32))
-    dof = Basis(mesh, ElementVector(ElementLineP1(), dim=3)).nodal_dofs
+    # scikit-fem's DOF numbering (what Basis(mesh, element).nodal_dofs holds),
+    # without the basis-function values a Basis would evaluate at every element
+    dof = Dofs(mesh, ElementVector(ElementLineP1(), dim=3)).nodal_dofs
     nnodes = X.shape[1]
 
     # prescribed DOFs

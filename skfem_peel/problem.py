@@ -28,7 +28,9 @@ from typing import Optional
 import numpy as np
 
 from .assembly import Pattern, Tangent
-from .truss import MemberState, internal_forces, member_state, peel_tangent_correction
+from . import fast
+from .truss import (MemberState, frozen, internal_forces, member_state,
+                    peel_tangent_correction)
 from .linsolve import LinearSolver
 from .peel import criterion, return_map
 
@@ -116,6 +118,9 @@ class Problem:
         self.l0_p = m.l0[m.peel_elem]
         self.start_p = m.t[0, m.peel_elem]
         self.all_p = np.arange(m.npeel)
+        self.t0, self.t1 = np.ascontiguousarray(m.t[0]), np.ascontiguousarray(m.t[1])
+        self.peel_of = np.full(m.nelems, -1, dtype=np.int64)    # element -> peeling member
+        self.peel_of[m.peel_elem] = self.all_p
         self.regularization = regularization
         # a force far below any physical one, the same for every member
         self.N_floor = regularization * float(np.min(self.EA))
@@ -163,6 +168,13 @@ class Problem:
         new.phi_fn, new.formulation = phi_fn, formulation
         return new
 
+    @property
+    def _fused(self) -> bool:
+        """Whether :meth:`evaluate` runs as one compiled call (the ``fast``
+        extra, a large model, a uniform substrate, a plain criterion)."""
+        return (self.phi_fn is criterion(self.formulation) and not self.model.adhesion.any_profile
+                and fast.enabled(self.model.nelems))
+
     # -- one configuration --------------------------------------------------
     def evaluate(self, x: np.ndarray, l_p_n: np.ndarray, detached: np.ndarray,
                  l_p0: Optional[np.ndarray] = None) -> Evaluation:
@@ -176,6 +188,10 @@ class Problem:
         slack strip does not peel.
         """
         m = self.model
+        if self._fused:                                   # the same, compiled
+            l_p, active, moving, arrays, R = fast.evaluate(self, x, l_p_n, detached, l_p0)
+            ms = MemberState(*map(frozen, arrays))
+            return Evaluation(l_p, active, moving, ms, R, self, detached)
         npeel = m.npeel
         l_p = l_p_n.copy()
         active = np.zeros(npeel, bool)

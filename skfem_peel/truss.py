@@ -58,10 +58,11 @@ class MemberState:
         dN_dl, NN = self.dN_dl.copy(), self.N.copy()
         dN_dl[members] = EA[members] / self.l_star[members]
         NN[members] = N
-        return replace(self, dN_dl=_frozen(dN_dl), N=_frozen(NN))
+        return replace(self, dN_dl=frozen(dN_dl), N=frozen(NN))
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
+def frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only (in place); returns it."""
     a.flags.writeable = False
     return a
 
@@ -82,7 +83,7 @@ def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
     (2.0, 1.039721)
     """
     if fast.enabled(t.shape[1]):                           # the same, compiled
-        return MemberState(*map(_frozen, fast.member_state_arrays(x, t, l0, EA,
+        return MemberState(*map(frozen, fast.member_state_arrays(x, t, l0, EA,
                                                                    l_p_elem, off)))
     # np.take keeps the (3, nelems) result C-contiguous (x[:, idx] would be
     # laid out transposed and make every later (3, 3, nelems) array strided)
@@ -103,7 +104,7 @@ def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
         slack_or_off = slack
     N[slack_or_off] = 0.0
     dN_dl[slack_or_off] = 0.0
-    return MemberState(*map(_frozen, (l, n, l_star, lam_e, N, dN_dl, slack)))
+    return MemberState(*map(frozen, (l, n, l_star, lam_e, N, dN_dl, slack)))
 
 
 def internal_forces(N: np.ndarray, n: np.ndarray, t: np.ndarray, nnodes: int) -> np.ndarray:

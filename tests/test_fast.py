@@ -127,3 +127,50 @@ def test_return_map_matches_numpy(formulation, warm, kernel):
     np.testing.assert_allclose(phi_b, phi_a, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(lp_b, lp_a, rtol=1e-11, atol=1e-12)
     assert np.all(lp_b >= l_p_n)                     # eq. 16
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_fused_evaluation_matches_numpy(formulation, kernel):
+    """Problem.evaluate in one compiled call (return map, fronts, member
+    state, forces) against the NumPy path, with detached strips and a warm
+    start."""
+    from skfem_peel.problem import Problem
+
+    rng = np.random.default_rng(7)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pb = Problem(m, formulation)
+    x = m.X + rng.normal(scale=0.5, size=m.X.shape) + [[0], [0], [0.4]]
+    l_p_n = rng.uniform(0.0, 0.4, m.npeel)
+    detached = rng.random(m.npeel) < 0.15
+    l_p0 = l_p_n + rng.uniform(0.0, 0.2, m.npeel)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        assert pb._fused == (name == "numba")
+        xx = x.copy()
+        out[name] = (pb.evaluate(xx, l_p_n, detached, l_p0), xx)
+    (a, xa), (b, xb) = out["numpy"], out["numba"]
+    assert 0 < a.active.sum() < m.npeel and detached.any()
+    np.testing.assert_array_equal(b.active, a.active)
+    np.testing.assert_array_equal(b.moving, a.moving)
+    np.testing.assert_allclose(b.l_p, a.l_p, rtol=1e-11, atol=1e-12)
+    np.testing.assert_allclose(xb, xa, rtol=1e-12, atol=1e-12)       # fronts moved alike
+    for name in ("l", "l_star", "lambda_e", "N", "dN_dl"):
+        np.testing.assert_allclose(getattr(b.ms, name), getattr(a.ms, name), rtol=1e-10,
+                                   atol=1e-13, err_msg=name)
+    np.testing.assert_array_equal(b.ms.slack, a.ms.slack)
+    np.testing.assert_allclose(b.R, a.R, rtol=1e-9, atol=1e-12 * np.abs(a.R).max())
+
+
+def test_detachment_runs_agree(kernel):
+    """Finite bonded lengths (strips detach one after another): the same
+    events and history with either kernel."""
+    scene, _ = sp.build.staple_pin(bonded_length=5.0)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = sp.solve(scene, increments=60, tension_only="slack")
+    a, b = out["numpy"], out["numba"]
+    assert a.status == b.status and len(a.detachments) == len(b.detachments) > 0
+    np.testing.assert_allclose(b.peel_length, a.peel_length, rtol=1e-8, atol=1e-10)
