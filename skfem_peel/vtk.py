@@ -195,11 +195,12 @@ def refined_peel(peel: dict, j: int, n_sub: np.ndarray, base: int) -> dict:
     npt = np.maximum(n_sub - 1, 0)
     pstrip = np.repeat(np.arange(npl), npt)
     pfirst = np.cumsum(npt) - npt
-    s = np.minimum((1 + np.arange(pstrip.size) - pfirst[pstrip]) * h[pstrip], lp[pstrip])
+    s_ref = (1 + np.arange(pstrip.size) - pfirst[pstrip]) * h[pstrip]
+    s = np.minimum(s_ref, lp[pstrip])          # not peeled yet: waits at the front
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(lp[pstrip] > 0, s / lp[pstrip], 1.0)
     pts = inner[:, pstrip] + frac * (front - inner)[:, pstrip]
-    ref = peel["X_e"][:, pstrip] + s * peel["n_p"][:, pstrip]   # where it was bonded
+    ref = peel["X_e"][:, pstrip] + s_ref * peel["n_p"][:, pstrip]   # where it is bonded
     start = np.where(i == 0, peel["inner_id"][strip], base + pfirst[strip] + i - 1)
     end = np.where(i == n_sub[strip] - 1, peel["front_id"][strip], base + pfirst[strip] + i)
     return dict(points=pts.T, displacement=(pts - ref).T,

@@ -248,6 +248,18 @@ def test_xdmf_time_series(tmp_path):
                                        atol=1e-12)
             np.testing.assert_allclose(cd["axial_force"][0][:res.model.nelems],
                                        res.axial_force[k], rtol=1e-14)
+            # the element cells of each strip (its peeled elements included,
+            # fixed topology: those not peeled yet wait at the front) tile it
+            # from the apex to the current front
+            lines = cells[0].data
+            seg = np.linalg.norm(x[lines[:, 1]] - x[lines[:, 0]], axis=1)
+            m = res.model
+            for i, s in enumerate(m.peel_strip):
+                sel = (cd["cell_kind"][0] == 0) & (cd["strip_id"][0] == s)
+                full = np.linalg.norm(res.positions[k][:, m.front_node[i]]
+                                      - res.positions[k][:, m.t[0, m.peel_elem[i]]])
+                assert seg[sel].sum() == pytest.approx(full, rel=1e-12)
+        assert (cd["peeled_segment"][0] >= 0).sum() > 0       # refined at the end
     assert json.loads((d / "status.json").read_text())["files"]["xdmf"] == "peel.xdmf"
 
 
