@@ -45,6 +45,20 @@ def newton_loop(model, increments=20, formulation="paper", rtol=1e-13, max_iter=
     ``(increments + 1, npeel)`` and the internal force (the reactions at the
     prescribed DOFs) ``(increments + 1, ndofs)`` of every increment.
     """
+    segmented = np.nonzero(np.bincount(model.elem_strip) > 1)[0]
+    if segmented.size:
+        raise ValueError(f"{model.describe_strip(segmented[0])} has segments > 1: the "
+                         "interior nodes of an unloaded strip are held only by the "
+                         "tangent's floor, and this plain Newton loop with a residual "
+                         "line search cannot start from there (skfem_peel.solve's "
+                         "globalization does); the forms themselves hold for segmented "
+                         "strips")
+    finite = np.nonzero(np.isfinite(model.bonded))[0]
+    if finite.size:
+        raise ValueError(f"{model.describe_strip(model.peel_strip[finite[0]])} has a "
+                         "finite bonded_length: this loop does not detach strips (locating "
+                         "a detachment within an increment is skfem_peel.solve's stepping); "
+                         "pass forms.return_map(..., detached=...) in a loop that does")
     basis = forms.basis(model)
     fixed = np.setdiff1d(np.arange(basis.N), model.free_dofs)    # prescribed + fronts
     EA = model.E * model.A
@@ -63,10 +77,21 @@ def newton_loop(model, increments=20, formulation="paper", rtol=1e-13, max_iter=
         return st, w, r, np.linalg.norm(r[model.free_dofs])
 
     xs, lps, rs = [model.X.copy()], [l_p_n.copy()], [np.zeros(basis.N)]
+    previous = xv.copy()
     for n in range(1, increments + 1):
         xv[model.presc_dofs] = (X[model.presc_dofs]
                                 + model.prescribed_values(model.t_end * n / increments))
-        st, w, r, res = evaluate(xv, None)
+        # start from the last converged state or from the secant predictor
+        # (the interior nodes of segmented strips follow the pull), whichever
+        # has the smaller residual
+        start = evaluate(xv, None)
+        pred = xv + (xv - previous)
+        pred[fixed] = xv[fixed]
+        trial = evaluate(pred, None)
+        previous = xv.copy()
+        if trial[3] < start[3]:
+            xv, start = pred, trial
+        st, w, r, res = start
         for it in range(max_iter):
             if res < tol:
                 break
@@ -75,14 +100,23 @@ def newton_loop(model, increments=20, formulation="paper", rtol=1e-13, max_iter=
             a = 1.0
             while True:                                   # backtracking on |r_free|
                 trial = evaluate(xv + a * dx, st.l_p)
-                if trial[3] < (1.0 - 1e-4 * a) * res or a < 1e-3:
+                if trial[3] < (1.0 - 1e-4 * a) * res:     # (never a NaN)
                     break
                 a *= 0.5
+                if a < 1e-4:
+                    raise RuntimeError(f"increment {n}: the line search found no "
+                                       f"decrease of |r_free| = {res:.3g}")
             xv = xv + a * dx
             st, w, r, res = trial
             xv[model.dof] = st.x                          # the fronts the return map moved
         else:
             raise RuntimeError(f"increment {n}: no convergence ({res:.3g})")
+        lam_e = np.linalg.norm(np.diff(st.x[:, model.t], axis=1)[:, 0], axis=0) / (
+            model.l0 * st.lambda_p)
+        if not np.all(np.isfinite(st.x)) or lam_e.max() > np.e ** 2:
+            raise RuntimeError(f"increment {n}: a member reached lambda_e = "
+                               f"{lam_e.max():.3g}: the iteration ran off to where the "
+                               "log-strain force vanishes (not an equilibrium of interest)")
         logger.info("increment %d: %d iterations, residual %.2e", n, it, res)
         l_p_n = st.l_p
         xs.append(st.x.copy())

@@ -6,9 +6,11 @@ several; ``tests/test_fast.py`` checks them against it.
 import numba
 import numpy as np
 
-_jit = numba.njit(cache=True, nogil=True)
+# error_model="numpy": a division by zero gives inf/NaN as in the NumPy
+# reference (the solver then stops cleanly), not a ZeroDivisionError
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
 #: per-member helpers, inlined into the loops that call them
-_inline = numba.njit(cache=True, nogil=True, inline="always")
+_inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 
 
 @_inline

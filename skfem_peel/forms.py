@@ -104,10 +104,12 @@ class PeelState:
     moving: np.ndarray       # active and not pinned: eq. 26 applies
     x: np.ndarray            # (3, nnodes) positions with the fronts at X_e + l_p n_p (eq. 1)
     lambda_p: np.ndarray     # (nelems,) peeling stretch l* / l0 of every element
+    detached: Optional[np.ndarray] = None   # (npeel,) strips off the substrate: carry nothing
 
 
 def return_map(model: Model, x: np.ndarray, l_p_n: np.ndarray,
-               formulation: str = "paper", l_p0: Optional[np.ndarray] = None) -> PeelState:
+               formulation: str = "paper", l_p0: Optional[np.ndarray] = None,
+               detached: Optional[np.ndarray] = None) -> PeelState:
     """Peel every front for the junctions at ``x`` (eqs. 15-22) and move it.
 
     With the junctions frozen, each strip whose trial criterion
@@ -115,7 +117,11 @@ def return_map(model: Model, x: np.ndarray, l_p_n: np.ndarray,
     map, eq. 22, bracketed); the others keep ``l_p_n``.  ``formulation`` is
     "paper" (eq. 15) or "consistent" (the energy-consistent form).  A slack
     strip (``lambda_e < 1``) does not peel.  ``l_p0`` warm-starts the local
-    iteration (the last iterate's ``l_p``).
+    iteration (the last iterate's ``l_p``).  ``detached`` (bool per peeling
+    strip) marks strips that have come off the substrate: they neither peel
+    nor carry anything.  Deciding when a strip detaches (its ``l_p`` reaching
+    ``model.bonded``, located within an increment) is the stepping's job, as
+    in :func:`skfem_peel.solve`.
 
     >>> import numpy as np, skfem_peel as sp
     >>> scene, info = sp.build.double_peel("I")
@@ -132,13 +138,18 @@ def return_map(model: Model, x: np.ndarray, l_p_n: np.ndarray,
     x = np.array(x, dtype=float)
     l_p_n = np.asarray(l_p_n, dtype=float)
     EA_p = (m.E * m.A)[pe]
-    lp, active, moving, _ = _return_map(
-        np.take(x, m.t[0, pe], axis=1), m.X_e, m.n_p, m.l0[pe], l_p_n, EA_p, m.adhesion,
-        np.arange(m.npeel), criterion(formulation), tension_only=True, l_p0=l_p0)
+    det = np.zeros(m.npeel, bool) if detached is None else np.asarray(detached, bool)
+    att = np.nonzero(~det)[0]
+    lp, active, moving = l_p_n.copy(), np.zeros(m.npeel, bool), np.zeros(m.npeel, bool)
+    if att.size:
+        lp[att], active[att], moving[att], _ = _return_map(
+            np.take(x, m.t[0, pe[att]], axis=1), m.X_e[:, att], m.n_p[:, att], m.l0[pe[att]],
+            l_p_n[att], EA_p[att], m.adhesion, att, criterion(formulation),
+            tension_only=True, l_p0=None if l_p0 is None else np.asarray(l_p0)[att])
     x[:, m.front_node] = m.X_e + lp * m.n_p                  # eq. 1
     lambda_p = np.ones(m.nelems)
     lambda_p[pe] = 1.0 + lp / m.l0[pe]                       # l* / l0 (eq. 11)
-    return PeelState(lp, active, moving, x, lambda_p)
+    return PeelState(lp, active, moving, x, lambda_p, det)
 
 
 def data(model: Model, basis: Basis, state: PeelState, N_floor: float = 0.0) -> dict:
@@ -149,6 +160,9 @@ def data(model: Model, basis: Basis, state: PeelState, N_floor: float = 0.0) -> 
     xv = np.empty(basis.N)
     xv[model.dof] = state.x
     EA = model.E * model.A
+    if state.detached is not None and state.detached.any():   # off: carry nothing
+        EA = EA.copy()
+        EA[model.peel_elem[state.detached]] = 0.0
     return dict(x=xv, EA=np.repeat(EA[:, None], nq, axis=1),
                 lambda_p=np.repeat(state.lambda_p[:, None], nq, axis=1),
                 N_floor=float(N_floor))

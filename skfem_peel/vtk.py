@@ -169,24 +169,41 @@ def series_arrays(result, increments=None):
                           elem=pe, n_elems=ne))
 
 
+#: Most peeled elements of one strip: beyond, the peeled part is split into
+#: this many equal elements (longer than the strip's own), so that output
+#: stays bounded however far a finely meshed strip peels.
+MAX_PEELED_ELEMENTS = 1000
+
+
 def peel_subdivisions(l_p: np.ndarray, h: np.ndarray) -> np.ndarray:
     """Number of peeled elements of each strip: ``ceil(l_p / h)`` (0 while
-    ``l_p = 0``; a last part shorter than ``1e-9 h`` is not an element).
+    ``l_p = 0``; a last part shorter than ``1e-9 h`` is not an element), at
+    most :data:`MAX_PEELED_ELEMENTS`.
 
-    >>> peel_subdivisions(np.array([0.0, 2.5, 3.0, 3.0 + 1e-12]), np.ones(4))
-    array([0, 3, 3, 3])
+    >>> peel_subdivisions(np.array([0.0, 2.5, 3.0, 3.0 + 1e-12, 1e6]), np.ones(5))
+    array([   0,    3,    3,    3, 1000])
     """
-    return np.ceil(l_p / h - 1e-9).clip(0).astype(np.int64)
+    return np.ceil(l_p / h - 1e-9).clip(0, MAX_PEELED_ELEMENTS).astype(np.int64)
 
 
-def refined_peel(peel: dict, j: int, n_sub: np.ndarray, base: int) -> dict:
+def _peeled_size(l_p: np.ndarray, h: np.ndarray, n_sub: np.ndarray) -> np.ndarray:
+    """The material length of one peeled element: ``h``, or ``l_p / n_sub``
+    when the count is capped."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(n_sub >= MAX_PEELED_ELEMENTS, np.maximum(h, l_p / n_sub), h)
+
+
+def refined_peel(peel: dict, j: int, n_sub: np.ndarray, base: int,
+                 size: "np.ndarray | None" = None) -> dict:
     """The peeled elements of row ``j`` (``n_sub`` per strip, their points
     numbered from ``base``): ``points (p, 3)``, ``displacement (p, 3)``,
     ``cells (c, 2)``, ``member (c,)`` (the element whose fields each carries)
     and ``segment (c,)`` (``i``: the material ``i h <= s <= (i + 1) h``).  A
     cell beyond the current ``l_p`` (fixed topologies) has zero length at
-    the front."""
-    lp, h = peel["l_p"][j], peel["h"]
+    the front.  ``size``: the material length of a peeled element (default:
+    the strip's element length, or ``l_p / n_sub`` when the count is capped)."""
+    lp = peel["l_p"][j]
+    h = _peeled_size(lp, peel["h"], n_sub) if size is None else size
     inner, front = peel["inner"][j], peel["front"][j]
     npl = lp.size
     strip = np.repeat(np.arange(npl), n_sub)
@@ -208,7 +225,8 @@ def refined_peel(peel: dict, j: int, n_sub: np.ndarray, base: int) -> dict:
                 member=peel["elem"][strip], segment=i.astype(np.int32))
 
 
-def row_mesh(arr: dict, j: int, n_sub: "np.ndarray | None" = None):
+def row_mesh(arr: dict, j: int, n_sub: "np.ndarray | None" = None,
+             size: "np.ndarray | None" = None):
     """Points, cells, point, cell and field data of row ``j`` of
     :func:`series_arrays`, with the peeled parts refined (``n_sub`` per strip:
     default the row's own :func:`peel_subdivisions`)."""
@@ -220,7 +238,7 @@ def row_mesh(arr: dict, j: int, n_sub: "np.ndarray | None" = None):
     if peel["l_p"].shape[1]:
         if n_sub is None:
             n_sub = peel_subdivisions(peel["l_p"][j], peel["h"])
-        r = refined_peel(peel, j, n_sub, points.shape[0])
+        r = refined_peel(peel, j, n_sub, points.shape[0], size)
         if r["cells"].shape[0]:
             points = np.vstack((points, r["points"]))
             for k, v in point_data.items():
@@ -312,10 +330,10 @@ def write_vtk(result, path_prefix, increments=None):
         prefix = prefix.with_suffix("")
     prefix.parent.mkdir(parents=True, exist_ok=True)
     arr = series_arrays(result, increments)
-    width = max(4, len(str(result.n_increments)))
+    width = max(4, len(str(result.n_increments + result.first_row)))
     files = []
     for j, row in enumerate(arr["rows"]):
-        name = f"{prefix.name}_{row:0{width}d}.vtu"
+        name = f"{prefix.name}_{row + result.first_row:0{width}d}.vtu"   # the increment
         _write_vtu(prefix.parent / name, *row_mesh(arr, j))
         files.append(name)
     return write_pvd(prefix.parent / f"{prefix.name}.pvd", files, result.t[arr["rows"]])
@@ -362,10 +380,12 @@ def write_xdmf(result, path, increments=None):
     peel = arr["peel"]
     # one fixed topology: the peeled elements of the largest l_p in the series
     # (those not peeled yet in a row have zero length at its front)
-    n_fixed = (peel_subdivisions(peel["l_p"].max(axis=0), peel["h"])
-               if peel["l_p"].shape[1] else None)
-    rows = [row_mesh(arr, j, n_fixed) for j in range(arr["rows"].size)]
-    pts0, cells0, pd0 = rows[0][0], rows[0][1], rows[0][2]
+    n_fixed = size = None
+    if peel["l_p"].shape[1]:
+        lp_max = peel["l_p"].max(axis=0)
+        n_fixed = peel_subdivisions(lp_max, peel["h"])
+        size = _peeled_size(lp_max, peel["h"], n_fixed)
+    pts0, cells0, pd0, _, _ = row_mesh(arr, 0, n_fixed, size)
     ref = pts0 - pd0["displacement"]
     # one block of line cells (elements, peeled parts, peeled elements):
     # meshio's XDMF writer mangles mixed line/vertex topologies; fronts and
@@ -378,8 +398,8 @@ def write_xdmf(result, path, increments=None):
     with contextlib.redirect_stdout(io.StringIO()):
         with meshio.xdmf.TimeSeriesWriter(path, data_format="XML") as w:
             w.write_points_cells(ref, cells)
-            for j, row in enumerate(arr["rows"]):
-                _, _, pd, cd, _ = rows[j]
+            for j, row in enumerate(arr["rows"]):        # one row in memory at a time
+                _, _, pd, cd, _ = row_mesh(arr, j, n_fixed, size)
                 w.write_data(float(result.t[row]),
                              point_data={k: np.ascontiguousarray(v) for k, v in pd.items()},
                              cell_data={k: [np.ascontiguousarray(v[keep])]

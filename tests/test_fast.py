@@ -174,3 +174,31 @@ def test_detachment_runs_agree(kernel):
     a, b = out["numpy"], out["numba"]
     assert a.status == b.status and len(a.detachments) == len(b.detachments) > 0
     np.testing.assert_allclose(b.peel_length, a.peel_length, rtol=1e-8, atol=1e-10)
+
+
+def test_zero_length_member_stops_alike(kernel):
+    """A member driven to zero length mid-solve: both kernels give NaN and the
+    same clean stop (numba's default would raise ZeroDivisionError)."""
+    def scene():
+        s = sp.Scene()
+        j = s.add_node([0, 0, 5.0])
+        p = s.add_node([0, 0, 8.0])
+        a = s.add_node([2, 0, 8.0])
+        q = s.add_node([4, 0, 8.0])
+        s.add_peeling_strip(j, [-3, 0, 0], [-1, 0, 0], E=3.0, A=1.0, b=1.0, J=0.01)
+        s.add_peeling_strip(j, [3, 0, 0], [1, 0, 0], E=3.0, A=1.0, b=1.0, J=0.01)
+        s.add_strip(j, p, 3.0, 1.0)
+        s.add_strip(a, q, 3.0, 1.0)
+        s.prescribe(p, [0, 0, 10.0])
+        s.fix(a)
+        s.prescribe(q, [-2.0, 0, 0])                   # q reaches a at t = 1
+        return s
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        with np.errstate(all="ignore"):             # the NumPy path's NaN warnings
+            out[name] = sp.solve(scene(), increments=10, tension_only="slack")
+    a, b = out["numpy"], out["numba"]
+    assert a.status == b.status != "completed"
+    assert a.n_increments == b.n_increments
+    np.testing.assert_allclose(b.peel_length, a.peel_length, rtol=1e-12)

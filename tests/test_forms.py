@@ -183,3 +183,43 @@ def test_return_map_state_update():
     x2[2, info["apex"]] -= 10.0
     st2 = forms.return_map(model, x2, st.l_p)
     assert not st2.active.any() and np.all(st2.l_p == st.l_p)
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_forms_hold_at_solve_states(formulation):
+    """At every converged state of skfem_peel.solve the forms' residual
+    vanishes and the return map gives back its peel lengths: on segmented
+    strips, a patterned substrate and detached strips too (states the
+    example's plain loop does not reach by itself)."""
+    scenes = [sp.build.double_peel("III", segments=3)[0],
+              sp.build.staple_pin(segments=2, bonded_length=5.0)[0]]
+    s = sp.Scene()
+    top = s.add_node([0.0, 0.0, 4.0])
+    s.add_peeling_strip(top, [0, 0, 0], [-1, 0, 0], E=3.0, A=1.0, b=1.0,
+                        J=[(0.0, 0.01), (2.0, 0.01), (2.0, 0.03), (9.0, 0.03)], segments=2)
+    s.add_peeling_strip(top, [0, 0, 0], [1, 0, 0], E=3.0, A=1.0, b=1.0, J=0.01)
+    s.prescribe(top, [1.0, 0.0, 20.0])
+    scenes.append(s)
+    for scene in scenes:
+        res = sp.solve(scene, increments=30, formulation=formulation, tol=1e-12,
+                       force_rtol=0.0, tension_only="slack")
+        assert res.ok, res.message
+        m = res.model
+        basis = forms.basis(m)
+        for k in range(1, res.n_increments + 1, 5):
+            det = res.detached[k]                 # a detached strip keeps its final l_p
+            l_p_n = np.where(det, res.peel_length[k], res.peel_length[k - 1])
+            st = forms.return_map(m, res.positions[k], l_p_n, formulation, detached=det)
+            np.testing.assert_allclose(st.l_p, res.peel_length[k], rtol=1e-9, atol=1e-10)
+            r = asm(forms.internal_force, basis, **forms.data(m, basis, st))
+            scale = np.abs(res.axial_force[k]).max()
+            assert np.abs(r[m.free_dofs]).max() <= 1e-9 * scale + 1e-11
+        assert res.detached[-1].any() or not np.isfinite(m.bonded).any()
+
+
+def test_example_refuses_what_its_loop_cannot_do():
+    ex = _example()
+    with pytest.raises(ValueError, match="segments > 1"):
+        ex.compare(sp.build.double_peel("III", segments=2)[0])
+    with pytest.raises(ValueError, match="bonded_length"):
+        ex.compare(sp.build.staple_pin(bonded_length=5.0)[0])

@@ -299,3 +299,31 @@ def test_render_frame_reads_the_refined_blocks(tmp_path):
         sel = (strip == s) & (f["line_data"]["peeled_segment"] >= 0)
         assert sel.sum() > 0
         assert np.all(f["line_data"]["axial_force"][sel] == res.strip_force(s)[-1])
+
+
+def test_peeled_elements_are_capped(tmp_path):
+    """A finely meshed strip peeled far: at most MAX_PEELED_ELEMENTS peeled
+    elements (then equal ones longer than the strip's own), still tiling it."""
+    from skfem_peel.vtk import MAX_PEELED_ELEMENTS
+
+    s = sp.Scene()
+    top = s.add_node([0.0, 0.0, 0.14])
+    s.add_peeling_strip(top, [0, 0, 0], [-1, 0, 0], E=3.0, A=1.0, b=1.0, J=0.01, segments=20)
+    s.add_peeling_strip(top, [0, 0, 0], [1, 0, 0], E=3.0, A=1.0, b=1.0, J=0.01)
+    s.prescribe(top, [0.0, 0.0, 60.0])
+    res = sp.solve(s, increments=10)
+    assert res.ok and res.peel_length[-1, 0] / (0.14 / 20) > 2 * MAX_PEELED_ELEMENTS
+    write_vtk(res, tmp_path / "run", increments=[-1])
+    import meshio
+    back = meshio.read(tmp_path / "run_0010.vtu")
+    lines = np.vstack([c.data for c in back.cells if c.type == "line"])
+    cd = {k: np.concatenate([b for b, c in zip(v, back.cells) if c.type == "line"])
+          for k, v in back.cell_data.items()}
+    for strip in (0, 1):
+        sel = (cd["cell_kind"] == 0) & (cd["strip_id"] == strip)
+        assert (cd["peeled_segment"][sel] >= 0).sum() <= MAX_PEELED_ELEMENTS
+        seg = np.linalg.norm(back.points[lines[sel, 1]] - back.points[lines[sel, 0]], axis=1)
+        m = res.model
+        full = np.linalg.norm(res.positions[-1][:, m.front_node[strip]]
+                              - res.positions[-1][:, top])
+        assert seg.sum() == pytest.approx(full, rel=1e-10)
