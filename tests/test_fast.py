@@ -33,12 +33,17 @@ def kernel(monkeypatch):
     return use
 
 
+def _reference(seed, kernel):
+    """A random state and its member state by the NumPy kernel."""
+    m, x, lp, off = _state(seed)
+    kernel("numpy")
+    return m, x, lp, off, member_state(x, m.t, m.l0, m.E * m.A, lp, off)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_member_state_and_forces_match_numpy(seed, kernel):
-    m, x, lp, off = _state(seed)
+    m, x, lp, off, ref = _reference(seed, kernel)
     EA = m.E * m.A
-    kernel("numpy")
-    ref = member_state(x, m.t, m.l0, EA, lp, off)
     R_ref = internal_forces(ref.N, ref.n, m.t, m.nnodes)
     kernel("numba")
     got = member_state(x, m.t, m.l0, EA, lp, off)
@@ -55,10 +60,8 @@ def test_member_state_and_forces_match_numpy(seed, kernel):
 
 @pytest.mark.parametrize("seed", range(3))
 def test_tangent_assembly_matches_numpy(seed, kernel):
-    m, x, lp, off = _state(seed)
+    m, x, lp, off, ms = _reference(seed, kernel)
     EA = m.E * m.A
-    kernel("numpy")
-    ms = member_state(x, m.t, m.l0, EA, lp, off)
     pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size)
     floor = 1e-3 * float(EA.min())
     ref = pat.assemble(tangent_blocks(ms, floor)).full.toarray()
