@@ -214,12 +214,11 @@ class Instrument:
             peel.phi_and_slope = phi_counted
             solver.return_map = rm_counted
             self._undo += [(peel, "phi_and_slope", phi_orig), (solver, "return_map", rm_orig)]
-        from skfem_peel import truss
         for fn in ("return_map", "member_state", "internal_forces", "peel_tangent_correction"):
             self._wrap(solver, fn, fn)
-        # the tangent: Pattern.assemble_state calls truss.tangent_blocks (NumPy
+        # the tangent: Pattern.assemble_state calls tangent_blocks (NumPy
         # path; the compiled path fuses the blocks into the assembly)
-        self._wrap(truss, "tangent_blocks", "tangent_blocks")
+        self._wrap(assembly, "tangent_blocks", "tangent_blocks")
         from skfem_peel import fast
         self._wrap(fast, "evaluate", "fused_evaluate")
         self._wrap(assembly.Pattern, "assemble_state", "Pattern.assemble")

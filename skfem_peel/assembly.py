@@ -24,6 +24,9 @@ known DOFs).
 import numpy as np
 from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
 
+from . import fast
+from .truss import tangent_blocks
+
 _KI, _KJ = np.divmod(np.arange(9), 3)
 _T9 = (3 * _KJ + _KI)            # entry (i, j) -> (j, i) of a flattened 3x3 block
 
@@ -128,10 +131,7 @@ class Pattern:
         """:meth:`assemble` of the blocks :func:`skfem_peel.truss.tangent_blocks`
         makes of the member state ``ms`` (compiled in one pass with the
         ``fast`` extra: the blocks are never stored)."""
-        from . import fast
-
         if not fast.enabled(self.t0.size):
-            from .truss import tangent_blocks
             return self.assemble(tangent_blocks(ms, N_floor), ss_extra, start_nodes, symmetric)
         src = np.empty(self.nsrc)
         fast.tangent_sources(ms, N_floor, self, src)

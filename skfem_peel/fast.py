@@ -113,7 +113,6 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol
     return out
 
 
-
 def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     """:meth:`skfem_peel.problem.Problem.evaluate`'s return map, fronts,
     member state and internal forces in one compiled call (uniform

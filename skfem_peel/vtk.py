@@ -3,7 +3,8 @@
 
 Every ``.vtu`` holds the same points and cells (only positions and fields
 change) but for the peeled elements appended at the end, so ParaView's
-"Plot Data Over Time" and thresholds work over the series.  Layout (``docs/output.md`` lists every array with units):
+"Plot Data Over Time" and thresholds work over the series.  Layout
+(``docs/output.md`` lists every array with units):
 
 points
     ``[0, nnodes)`` mesh nodes (deformed); then one point per peeling strip at
@@ -20,7 +21,8 @@ cells, ``cell_kind``
 refined peeled parts (last cell block, ``cell_kind`` 0, ``peeled_segment`` >= 0)
     The peeled part of each strip is split into material elements of the
     strip's own element length ``h = l0`` (the strip's length over its
-    ``segments``): peeled element ``i`` holds the material that was bonded at
+    ``segments``; at most :data:`MAX_PEELED_ELEMENTS` per strip, longer ones
+    beyond): peeled element ``i`` holds the material that was bonded at
     ``X_e + s n_p``, ``i h <= s <= min((i + 1) h, l_p)``; it carries its
     member's fields (a straight tension member: one ``N``, one ``lambda_e``),
     so the geometry and stresses along a refined strip show as the user meshed
@@ -166,7 +168,7 @@ def series_arrays(result, increments=None):
                 cell_data=cell_data, field_data=field_data,
                 peel=dict(l_p=lp, h=m.l0[pe], inner=inner, front=x_front,
                           X_e=m.X_e, n_p=m.n_p, inner_id=nn + ids, front_id=fn,
-                          elem=pe, n_elems=ne))
+                          elem=pe))
 
 
 #: Most peeled elements of one strip: beyond, the peeled part is split into
