@@ -94,7 +94,9 @@ def profile(name, m, n, tension):
         sp.solve(m, n, tol=TOL_TIME, tension_only=tension, store="history")
         total = time.perf_counter() - t0
     split = ins.split(total)
-    inner = np.array(ins.rm_inner) - 1          # minus the trial evaluation
+    # phi_and_slope runs once per (vectorized) local Newton iteration of the
+    # NumPy return map; the trial phi (eq. 15) is evaluated without it
+    inner = np.array(ins.rm_inner)
     return dict(scene=name, total=total, share={k: v / total for k, v in split.items()},
                 rm_calls=int(inner.size),
                 rm_inner_per_call=float(inner.mean()) if inner.size else 0.0,

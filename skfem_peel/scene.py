@@ -254,9 +254,9 @@ class Scene:
         the in-plane direction in which the front moves as the strip peels
         (eq. 1).  A non-unit ``n_p`` is normalized; a zero one is refused.
         ``J`` is the adhesion energy per unit area (``J = 2 gamma``): a number,
-        or a patterned substrate given as a list of ``(s, J)`` pairs (or an
-        :class:`~skfem_peel.adhesion.Profile`) over the distance ``s`` the
-        front has travelled.  ``b`` is the strip width.  ``bonded_length``
+        or a patterned substrate given as a list of ``(s, J)`` pairs, a
+        ``(k, 2)`` array of them or an :class:`~skfem_peel.adhesion.Profile`,
+        over the distance ``s`` the front has travelled.  ``b`` is the strip width.  ``bonded_length``
         (default: unlimited) is how far the strip is bonded beyond its front:
         when ``l_p`` reaches it the strip detaches and carries nothing.
         """
@@ -307,7 +307,9 @@ class Scene:
             Jcol = np.array([J] * n, dtype=object)
         elif np.ndim(J) == 0 and not isinstance(J, (list, tuple)):
             Jcol = scalars(J, n, "J", allow_zero=True, names=allnames, first=self._n_strips)
-        elif (isinstance(J, (list, tuple)) and len(J) and np.ndim(J[0]) == 1):
+        elif ((isinstance(J, np.ndarray) and J.ndim == 2)
+              or (isinstance(J, (list, tuple)) and len(J) and np.ndim(J[0]) == 1)):
+            # a table of (s, J) pairs: a list of pairs or a (k, 2) array
             Jcol = np.array([Profile(J, f"{what(0)}: J")] * n, dtype=object)
         else:
             Jcol = scalars(J, n, "J", allow_zero=True, names=allnames, first=self._n_strips)

@@ -70,7 +70,7 @@ def scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0)
         raise SceneError(f"{label(kind, first, names)}: {what}: not a number: {show(value)}") from None
     a = np.broadcast_to(a, (n,)).copy() if a.ndim == 0 or a.shape == (n,) else None
     if a is None:
-        raise SceneError(f"{what}: expected a number or {n} numbers")
+        raise SceneError(f"{what}: expected a number" + ("" if n == 1 else f" or {n} numbers"))
     for test, msg in ((~np.isfinite(a), "it must be finite"),
                       ((a < 0) if allow_zero else (a <= 0),
                        "it must be " + ("non-negative" if allow_zero else "positive"))):

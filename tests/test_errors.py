@@ -217,3 +217,25 @@ def test_singular_tangent_is_shifted_not_fatal():
         assert all(m in nodes for nodes in res.mechanisms[1:])
 
 
+
+
+def test_J_profile_as_an_array_of_pairs():
+    """A patterned substrate may be given as a ``(k, 2)`` array as well as a
+    list of ``(s, J)`` pairs (the same scene); an array of another shape is
+    refused with one line naming the strip."""
+    def scene(J):
+        sc = sp.Scene()
+        top = sc.add_node([0.0, 0.0, 1.0], name="top")
+        sc.add_peeling_strip(top, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=3.0, A=1.0, b=1.0,
+                             J=J, name="tape")
+        sc.prescribe(top, [0.0, 0.0, 1.0])
+        return sc
+
+    pairs = [(0.0, 0.01), (0.5, 0.01), (0.5, 0.03), (4.0, 0.03)]
+    a = sp.solve(scene(np.array(pairs)), increments=8)
+    b = sp.solve(scene(pairs), increments=8)
+    assert a.status == b.status == "completed"
+    assert np.array_equal(a.peel_length, b.peel_length)
+    assert a.peel_length[-1, 0] > 0.5            # the front crossed the jump
+    with pytest.raises(sp.SceneError, match=r"strip 0 'tape': J: .*pairs, got shape \(2, 3\)"):
+        scene(np.array([[0.0, 0.01, 1.0], [1.0, 0.03, 1.0]]))
