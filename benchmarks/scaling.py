@@ -1,6 +1,7 @@
 """Study 2: scaling on branched hierarchies (one size and backend per process).
 
     python benchmarks/scaling.py --levels 6 --backend qdldl --increments 5 --du 0.1
+    python benchmarks/scaling.py --levels 7 --increments 20 --formulation consistent
 
 The scene is ``build.hierarchy(levels, branching=4)`` (``1 + 4 + ... + 4^levels``
 strips plus ``4^(levels+1)`` peeling leaves: 341 members for 3 levels,
@@ -56,7 +57,7 @@ def warm_up(backend):
             os.environ["SKFEM_PEEL_KERNEL"] = before
 
 
-def measure(model, increments, backend, progress=False):
+def measure(model, increments, backend, progress=False, formulation="paper"):
     import skfem_peel as sp
 
     incs = []
@@ -77,7 +78,7 @@ def measure(model, increments, backend, progress=False):
 
         t0 = time.perf_counter()
         res = sp.solve(model, increments=increments, tension_only="slack", store="history",
-                       linear_solver=backend, callback=cb)
+                       linear_solver=backend, callback=cb, formulation=formulation)
         total = time.perf_counter() - t0
     its = int(sum(res.newton_iterations))
     setup = ins.setup()
@@ -108,6 +109,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=1)
     ap.add_argument("--j-total", type=float, default=1.0)
     ap.add_argument("--progress", action="store_true", help="per increment, on stderr")
+    ap.add_argument("--formulation", default="paper", choices=("paper", "consistent"))
     a = ap.parse_args(argv)
     rss0 = common.peak_rss_mb()
     warm_up(a.backend)
@@ -119,9 +121,11 @@ def main(argv=None):
     model = sc.compile()
     t_compile = time.perf_counter() - t0
     rss_model = common.peak_rss_mb()
-    runs = [measure(model, a.increments, a.backend, a.progress) for _ in range(a.repeats)]
+    runs = [measure(model, a.increments, a.backend, a.progress, a.formulation)
+            for _ in range(a.repeats)]
     best = sorted(runs, key=lambda r: r["solve"])[len(runs) // 2]     # the median run
-    out = dict(levels=a.levels, backend=a.backend, increments=a.increments, du=a.du,
+    out = dict(levels=a.levels, backend=a.backend, formulation=a.formulation,
+               increments=a.increments, du=a.du,
                j_total=a.j_total, members=int(model.nelems), strips=int(info["n_members"]),
                leaves=int(model.npeel), free_dofs=int(model.free_dofs.size),
                t_build=t_build, t_compile=t_compile, repeats=a.repeats,

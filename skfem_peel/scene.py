@@ -256,9 +256,10 @@ class Scene:
         ``J`` is the adhesion energy per unit area (``J = 2 gamma``): a number,
         or a patterned substrate given as a list of ``(s, J)`` pairs, a
         ``(k, 2)`` array of them or an :class:`~skfem_peel.adhesion.Profile`,
-        over the distance ``s`` the front has travelled.  ``b`` is the strip width.  ``bonded_length``
-        (default: unlimited) is how far the strip is bonded beyond its front:
-        when ``l_p`` reaches it the strip detaches and carries nothing.
+        over the distance ``s`` the front has travelled.  ``b`` is the strip
+        width.  ``bonded_length`` (default: unlimited) is how far the strip is
+        bonded beyond its front: when ``l_p`` reaches it the strip detaches and
+        carries nothing.
         """
         what = self._what([name or ""])
         fr = vector(front, f"{what(0)}: front")

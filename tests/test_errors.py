@@ -217,8 +217,6 @@ def test_singular_tangent_is_shifted_not_fatal():
         assert all(m in nodes for nodes in res.mechanisms[1:])
 
 
-
-
 def test_J_profile_as_an_array_of_pairs():
     """A patterned substrate may be given as a ``(k, 2)`` array as well as a
     list of ``(s, J)`` pairs (the same scene); an array of another shape is
