@@ -2,6 +2,7 @@
 
     python benchmarks/scaling.py --levels 6 --backend qdldl --increments 5 --du 0.1
     python benchmarks/scaling.py --levels 7 --increments 20 --formulation consistent
+    python benchmarks/scaling.py --levels 7 --increments 20 --paper-first predictor
 
 The scene is ``build.hierarchy(levels, branching=4)`` (``1 + 4 + ... + 4^levels``
 strips plus ``4^(levels+1)`` peeling leaves: 341 members for 3 levels,
@@ -68,6 +69,8 @@ def measure(model, increments, backend, progress=False, formulation="paper"):
             now, snap = time.perf_counter(), ins.snapshot()
             d = {key: snap.get(key, 0.0) - last[1].get(key, 0.0) for key in snap}
             incs.append(dict(increment=k, time=now - last[0], iterations=stats.iterations,
+                             factorizations=stats.factorizations,
+                             evaluations=stats.evaluations,
                              cutbacks=stats.cutbacks, peeling=int(ev.active.sum()),
                              slack=int(state.slack.sum()), parts=d))
             if progress:
@@ -87,6 +90,8 @@ def measure(model, increments, backend, progress=False, formulation="paper"):
     ls = ins.linear_solvers[-1] if ins.linear_solvers else None
     return dict(status=res.status, message=res.message, total=total, setup=setup,
                 solve=solve_time, iterations=its,
+                factorizations=int(sum(i["factorizations"] for i in incs)),
+                evaluations=int(sum(i["evaluations"] for i in incs)),
                 iterations_per_increment=[int(i) for i in res.newton_iterations[1:]],
                 per_iteration=solve_time / max(its, 1),
                 split_per_iteration={k: v / max(its, 1) for k, v in split.items()},
@@ -110,7 +115,13 @@ def main(argv=None):
     ap.add_argument("--j-total", type=float, default=1.0)
     ap.add_argument("--progress", action="store_true", help="per increment, on stderr")
     ap.add_argument("--formulation", default="paper", choices=("paper", "consistent"))
+    ap.add_argument("--paper-first", default=None, choices=("auto", "predictor", "consistent"),
+                    help="where the paper formulation's Newton iteration starts "
+                         "(skfem_peel.newton.PAPER_FIRST; default: the package's)")
     a = ap.parse_args(argv)
+    if a.paper_first is not None:
+        from skfem_peel import newton
+        newton.PAPER_FIRST = a.paper_first
     rss0 = common.peak_rss_mb()
     warm_up(a.backend)
     rss_warm = common.peak_rss_mb()

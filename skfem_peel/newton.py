@@ -55,8 +55,13 @@ __all__ = ["Settings", "Stats", "newton", "minimize", "solve_paper", "solve_incr
 #: solution of the increment.
 PATIENCE = 8
 #: Where the paper's Newton iteration starts: "predictor" (then the
-#: consistent solution if it makes no progress) or "consistent" (always).
-PAPER_FIRST = "predictor"
+#: consistent solution if it makes no progress), "consistent" (always) or
+#: "auto" (:class:`PaperStart`): from the predictor until an increment needs
+#: more than ``SWITCH_ITER`` iterations that way, then from the consistent
+#: solution until an increment needs at most ``QUIET`` iterations that way.
+PAPER_FIRST = "auto"
+SWITCH_ITER = 12
+QUIET = 6
 #: Merit of the paper's Newton iteration: "natural" (Deuflhard's natural
 #: monotonicity test) or "residual" (the residual norm).
 PAPER_MERIT = "natural"
@@ -217,20 +222,68 @@ def minimize(problem: Problem, state: State, tau: float, cfg: Settings, x0=None)
     return s, ev, st
 
 
+class PaperStart:
+    """Where the paper's Newton iteration of the next increment starts
+    (``PAPER_FIRST = "auto"``): one per solve, kept on the :class:`Problem`.
+
+    From the predictor, Newton on the paper's criterion costs as little as the
+    consistent formulation's when few fronts change; when many start together
+    (a cascade of peeling leaves) its residual-based globalization needs two
+    or three times the iterations of the energy-globalized consistent solve,
+    from whose solution the paper's criterion then converges in one or two.
+    A cascade lasts several increments, so the choice is carried over: after
+    an increment that costs more than ``SWITCH_ITER`` iterations from the
+    predictor (or needed the restart), the next ones start from the
+    consistent solution, until one of them costs at most ``QUIET`` iterations
+    (the cascade is over)."""
+
+    def __init__(self):
+        self.consistent = PAPER_FIRST == "consistent"
+
+    def record(self, predictor: bool, iterations: int) -> None:
+        """What the increment just solved cost, started from the predictor or
+        from the consistent solution."""
+        if PAPER_FIRST != "auto":
+            return
+        if predictor and iterations > SWITCH_ITER:
+            self.consistent = True
+            logger.debug("paper formulation: %d iterations from the predictor; the next "
+                         "increments start from the consistent solution", iterations)
+        elif not predictor and iterations <= QUIET:
+            self.consistent = False
+            logger.debug("paper formulation: %d iterations from the consistent solution; "
+                         "the next increment starts from the predictor", iterations)
+
+
 def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tuple:
     """The paper's formulation: Newton on its residual from the predictor;
     if that makes no progress, from the consistent solution of the same
     increment; if that fails, by continuation of the criterion from the
-    consistent to the paper's in blended steps."""
-    if PAPER_FIRST == "predictor":
+    consistent to the paper's in blended steps.  Where to start is decided
+    increment by increment (:class:`PaperStart`)."""
+    start = problem.paper_start
+    if start is None:
+        start = problem.paper_start = PaperStart()
+    predictor = not start.consistent
+    if predictor:
         try:
-            return newton(problem, state, tau, cfg, PAPER_MERIT, patience=PATIENCE)
+            out = newton(problem, state, tau, cfg, PAPER_MERIT, patience=PATIENCE)
+            start.record(True, out[2].iterations)
+            return out
         except SolveError as exc:
             first, stats = exc, exc.stats
         logger.debug("paper Newton from the predictor failed (%s): restarting from the "
                      "consistent solution", first)
     else:
         first, stats = SolveError("paper Newton"), Stats()
+    out = _paper_from_consistent(problem, state, tau, cfg, first, stats)
+    start.record(predictor, out[2].iterations)
+    return out
+
+
+def _paper_from_consistent(problem, state, tau, cfg, first, stats):
+    """The paper's Newton iteration from the consistent solution of the
+    increment; if that fails, continuation of the criterion."""
     consistent = problem.with_criterion(phi_consistent, "consistent")
     s_c, _, st = minimize(consistent, state, tau, cfg)
     stats = stats.then(st)

@@ -23,7 +23,7 @@ potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
 from dataclasses import dataclass
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -144,6 +144,9 @@ class Problem:
         self._setup_contact()
         nfree = np.bincount(self.free_node, minlength=m.nnodes)
         self._fully_free = nfree == 3
+        # where the paper's Newton iteration starts (newton.PaperStart): one
+        # decision carried from increment to increment of a solve
+        self.paper_start: Any = None
 
     def _setup_contact(self):
         """Free nodes that can meet the substrate: those free to move along

@@ -198,3 +198,48 @@ def test_known_paper_failures_from_the_fuzzer(name):
     scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
     res = sp.solve(scene, **dict(settings["solver"]))
     assert res.ok, res.message
+
+
+def test_paper_start_from_the_consistent_solution_gives_the_same_path(monkeypatch):
+    """The paper formulation started from the predictor and from the
+    consistent solution of every increment (what ``PAPER_FIRST = "auto"``
+    switches to in a cascade of fronts) converge to the same solutions of
+    eq. 15: reactions and peel lengths agree to the Newton tolerance."""
+    from skfem_peel import newton
+    scene, _ = hierarchy(levels=4, branching=3, J=1.0 / 3 ** 5, delta=2.0)
+    runs, restarts = {}, {}
+    for mode in ("predictor", "consistent"):
+        monkeypatch.setattr(newton, "PAPER_FIRST", mode)
+        count = []
+        res = sp.solve(scene, increments=10, tension_only="slack", store="history",
+                       callback=lambda k, s, ev, st: count.append(st.restarts))
+        _clean(res)
+        runs[mode], restarts[mode] = res, sum(count)
+    assert restarts["predictor"] == 0 and restarts["consistent"] == 10
+    a, b = runs["predictor"], runs["consistent"]
+    assert np.sum(a.peel_length[-1] > 0) > 50
+    scale = float(np.abs(a.reactions).max())
+    assert np.abs(a.reactions - b.reactions).max() <= 1e-6 * scale
+    assert np.abs(a.peel_length - b.peel_length).max() <= 1e-6 * max(1.0, a.peel_length.max())
+
+
+def test_paper_start_switches_with_the_cost_of_an_increment(monkeypatch):
+    """``PaperStart``: from the predictor until an increment costs more than
+    ``SWITCH_ITER`` iterations that way, then from the consistent solution
+    until one costs at most ``QUIET``."""
+    from skfem_peel import newton
+    monkeypatch.setattr(newton, "PAPER_FIRST", "auto")
+    start = newton.PaperStart()
+    assert not start.consistent
+    start.record(True, newton.SWITCH_ITER)
+    assert not start.consistent
+    start.record(True, newton.SWITCH_ITER + 1)
+    assert start.consistent
+    start.record(False, newton.QUIET + 1)
+    assert start.consistent
+    start.record(False, newton.QUIET)
+    assert not start.consistent
+    monkeypatch.setattr(newton, "PAPER_FIRST", "predictor")
+    start = newton.PaperStart()
+    start.record(True, 10 ** 6)
+    assert not start.consistent
