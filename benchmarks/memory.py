@@ -7,7 +7,10 @@ The hierarchy of ``scaling.py`` (onset window, 3 increments, QDLDL,
 the scene, after compiling the model, after setting up the ``Problem``
 (sparsity pattern, DOF maps; its build is a transient peak) and at the end of
 the solve (the working set: member states of the iterates, tangent sources,
-the factorization, line-search trials).
+the factorization, line-search trials); then, under ``parts_mb``, what the
+data structures hold by part (arrays, MB): scene, model, sparsity pattern,
+the rest of the problem, QDLDL's factor, one evaluation, one Newton iterate,
+one tangent, the stored history.
 """
 import argparse
 import json
@@ -51,7 +54,77 @@ def main():
                    linear_solver="qdldl")
     out["solve"] = rss()
     out["status"] = res.status
+    out["parts_mb"] = parts(scene, model, res)
     print(json.dumps(out))
+
+
+def _arrays(obj, depth=4):
+    """The NumPy arrays ``obj`` holds (attributes, dict values, sequences,
+    sparse matrices; ``depth`` levels down)."""
+    import numpy as np
+    import scipy.sparse as sps
+    if isinstance(obj, np.ndarray):
+        yield obj
+    elif sps.issparse(obj):
+        for k in ("data", "indices", "indptr", "row", "col"):
+            if hasattr(obj, k):
+                yield getattr(obj, k)
+    elif depth > 0:
+        if isinstance(obj, dict):
+            vals = obj.values()
+        elif isinstance(obj, (list, tuple)):
+            vals = obj if len(obj) < 100 else ()
+        elif hasattr(obj, "__dict__"):
+            vals = vars(obj).values()
+        else:
+            vals = ()
+        for v in vals:
+            yield from _arrays(v, depth - 1)
+
+
+def _mb(*objs, skip=()):
+    """MB of the distinct array buffers ``objs`` hold (buffers of ``skip``
+    not counted: views and shared arrays once)."""
+    seen = {a.__array_interface__["data"][0] for o in skip for a in _arrays(o)}
+    total = 0
+    for o in objs:
+        for a in _arrays(o):
+            key = a.__array_interface__["data"][0]
+            if key not in seen:
+                seen.add(key)
+                total += a.nbytes
+    return total / 2**20
+
+
+def parts(scene, model, res):
+    """What the data structures of a run hold, MB by part (arrays only; the
+    Python strings of the names are not counted): the scene, the compiled
+    model (without what it shares with the scene), the problem (the sparsity
+    pattern and the rest), QDLDL's factor, one evaluation and one Newton
+    iterate (the working set holds two or three), one tangent (sources and
+    the triangle QDLDL factors) and the stored history."""
+    import numpy as np
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.problem import Problem, State
+    pb = Problem(model, "paper", "slack", linear_solver="qdldl")
+    st = State(0.0, model.X.copy(), np.zeros(model.npeel), np.zeros(model.npeel, bool),
+               np.zeros(model.nelems, bool))
+    it = iterate(pb, st, st.x.copy(), Stats())
+    K = pb.tangent(it.x, it.ev)
+    U = K.upper
+    du, _ = pb.linear.solve_spd(K, -it.r)
+    L, D, P = pb.linear._qd.factors()          # (D and its inverse are held)
+    return dict(
+        scene=_mb(scene), model=_mb(model, skip=(scene,)),
+        pattern=_mb(pb.pattern, skip=(model,)),
+        problem_rest=_mb(pb, skip=(model, pb.pattern)),
+        factor=(L.data.nbytes + L.indices.nbytes + L.indptr.nbytes + 2 * D.nbytes
+                + P.nbytes) / 2**20,
+        evaluation=_mb(it.ev.ms, it.ev.R, it.ev.l_p, it.ev.active, it.ev.moving),
+        iterate=_mb(it, skip=(model, scene, pb)),
+        tangent=_mb(K.src, U),
+        history=_mb(*[getattr(res, k) for k in res._ROWS]),
+        factor_nnz=int(L.nnz))
 
 
 if __name__ == "__main__":

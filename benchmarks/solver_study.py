@@ -78,7 +78,8 @@ def _fixed_tree(sp, levels, branching, delta):
     sc, _ = hierarchy(levels, branching=branching, delta=delta)
     s2 = sp.Scene()
     s2.add_nodes(sc.X)
-    cols = sc.columns()
+    # (the baseline's Scene has the column view only as a private method)
+    cols = sc.columns() if hasattr(sc, "columns") else sc._columns()
     peel = cols["end"] < 0
     s2.add_strips(cols["start"][~peel], cols["end"][~peel], E=cols["E"][~peel],
                   A=cols["A"][~peel])

@@ -37,9 +37,18 @@ def _index(a):
 
 
 class Pattern:
-    """CSR pattern of ``K_ff`` for elements ``t`` and free DOFs ``free``."""
+    """CSR pattern of ``K_ff`` for elements ``t`` and free DOFs ``free``.
 
-    def __init__(self, t, dof, free, ndofs):
+    ``full``: whether the index arrays of the full CSR matrix are built now
+    (SuperLU factors it every iteration) or on first use (QDLDL factors the
+    lower triangle and multiplies without it; its SuperLU fallback builds
+    them): a third of the pattern's memory."""
+
+    def __init__(self, t, dof, free, ndofs, full: bool = True):
+        self._args = (t, dof, free, ndofs)
+        self._build(t, dof, free, ndofs, full, lower=True)
+
+    def _build(self, t, dof, free, ndofs, full, lower):
         nel = t.shape[1]
         reduced = np.full(ndofs, -1, dtype=np.int64)
         reduced[free] = np.arange(free.size)
@@ -67,6 +76,7 @@ class Pattern:
         it = _index(max(n, self.nsrc) + 1)
         rd = rd.astype(it)
         rdf = rd[:, fnodes]                                   # (3, nfn)
+        self.node_dofs = rdf                 # reduced DOFs of each free node, -1: prescribed
         rows = [rdf[_KI].T.ravel()]
         cols = [rdf[_KJ].T.ravel()]
         srcs = [np.arange(9 * nfn, dtype=it)]
@@ -88,29 +98,51 @@ class Pattern:
         first[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
         r, c = rows[first], cols[first]
         self.nnz = r.size
-        self.indices = c.astype(it)
-        self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n)))).astype(
-            _index(self.nnz + 1))
-        lower = r >= c
-        self.lower_indices = c[lower].astype(it)
-        self.lower_indptr = np.concatenate(
-            ([0], np.cumsum(np.bincount(r[lower], minlength=n)))).astype(_index(self.nnz + 1))
+        low = r >= c
         self.direct = bool(np.all(first))                     # one source per slot
-        if self.direct:
-            self.perm = srcs
-            self.lower_perm = self.perm[lower]
-            self.gather = self.lower_gather = None
-        else:                                                 # sum the sources of a slot
+        gather = None
+        if not self.direct:                                   # sum the sources of a slot
             slot = np.cumsum(first) - 1
-            self.gather = csr_matrix((np.ones(srcs.size), (slot, srcs)),
-                                     shape=(self.nnz, self.nsrc))
-            self.lower_gather = self.gather[np.nonzero(lower)[0]]
+            gather = csr_matrix((np.ones(srcs.size), (slot, srcs)),
+                                shape=(self.nnz, self.nsrc))
+        if lower:
+            self.lower_indices = c[low].astype(it)
+            self.lower_indptr = np.concatenate(
+                ([0], np.cumsum(np.bincount(r[low], minlength=n)))).astype(
+                    _index(self.nnz + 1))
+            self.lower_perm = srcs[low] if self.direct else None
+            self.lower_gather = None if self.direct else gather[np.nonzero(low)[0]]
+        self.has_full = bool(full)
+        if full:
+            self.indices = c.astype(it)
+            self.indptr = np.concatenate(([0], np.cumsum(np.bincount(r, minlength=n)))).astype(
+                _index(self.nnz + 1))
+            self.perm = srcs if self.direct else None
+            self.gather = gather
         # source position of every free DOF's diagonal entry (LM shifts)
         dof_node = np.empty(n, dtype=np.int64)
         dof_comp = np.empty(n, dtype=np.int64)
         cc, nn = np.nonzero(rd >= 0)
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
         self.diag_src = 9 * fpos[dof_node] + 4 * dof_comp
+
+    def ensure_full(self) -> None:
+        """Build the full CSR index arrays if they were left out."""
+        if not self.has_full:
+            self._build(*self._args, full=True, lower=False)
+
+    def antisymmetric_product(self, src, v):
+        """``A v`` for the antisymmetric part ``A`` of the diagonal blocks of
+        ``src`` (the only part of ``K_ff`` that is not symmetric: the peel
+        fronts' term of eq. 26 under the paper's criterion)."""
+        d = src[:9 * self.nfn].reshape(self.nfn, 3, 3)
+        nd = self.node_dofs
+        vn = np.where(nd >= 0, v[nd], 0.0)                   # (3, nfn)
+        y = 0.5 * (np.einsum('kij,jk->ik', d, vn) - np.einsum('kji,jk->ik', d, vn))
+        out = np.zeros_like(v)
+        ok = nd >= 0
+        out[nd[ok]] = y[ok]
+        return out
 
     def assemble(self, k, ss_extra=None, start_nodes=None, symmetric=True):
         """``K_ff`` from symmetric 3x3 blocks ``k`` (3, 3, nelems), as a :class:`Tangent`.
@@ -179,6 +211,7 @@ class Tangent:
         """``K_ff`` as CSR."""
         if self._full is None:
             p = self.pattern
+            p.ensure_full()
             self._full = csr_matrix((self._gather(self.src, False), p.indices, p.indptr),
                                     shape=self.shape)
         return self._full
@@ -215,9 +248,12 @@ class Tangent:
         return Tangent(self.pattern, src, self.symmetric)
 
     def __matmul__(self, v):
-        if self._full is None and self.symmetric and np.ndim(v) == 1:
-            U = self.upper                             # K = U + U^T - diag(U)
-            return U @ v + U.T @ v - self.diagonal() * v
+        if self._full is None and np.ndim(v) == 1:
+            U = self.upper                  # symmetric part: U + U^T - diag(U)
+            y = U @ v + U.T @ v - self.diagonal() * v
+            if not self.symmetric:          # + the antisymmetric diagonal blocks
+                y += self.pattern.antisymmetric_product(self.src, v)
+            return y
         return self.full @ v
 
     def toarray(self):

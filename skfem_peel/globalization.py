@@ -250,6 +250,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     if hasattr(merit, "start_search"):
         merit.start_search(problem, du)
     while True:
+        trial = None                # a rejected trial is not held while the next is made
         trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
                         l_p0=it.ev.l_p)
         if trial.finite():

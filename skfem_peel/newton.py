@@ -89,10 +89,9 @@ def _relax(problem, state, it, stats, residual):
     if getattr(problem, "_relaxation", None) is None:
         from .relax import Relaxation
         problem._relaxation = Relaxation(problem)
-    m = problem.model
-    R = np.zeros((3, m.nnodes))
-    R[problem.free_comp, problem.free_node] = it.r
-    rn = np.linalg.norm(R, axis=0)
+    # residual norm at each node with a free DOF (no (3, nnodes) temporary)
+    rn = np.sqrt(np.bincount(problem.free_node, it.r ** 2,
+                             minlength=problem.model.nnodes))
     hot = np.nonzero(rn > RELAX_HOT * rn.max())[0]
     x = it.x.copy()
     stats.local += problem._relaxation.relax(x, state.l_p, state.detached, it.ev.l_p, hot,

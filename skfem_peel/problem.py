@@ -128,9 +128,12 @@ class Problem:
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
         self.free_nodes = np.unique(self.free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
-        self.pattern = Pattern(m.t, m.dof, self.free, m.dof.size) if self.free.size else None
-        self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
         self.linear = LinearSolver(linear_solver)
+        # (QDLDL needs only the lower triangle's indices; SuperLU the full CSR's)
+        self.pattern = (Pattern(m.t, m.dof, self.free, m.dof.size,
+                                full=self.linear.backend == "superlu")
+                        if self.free.size else None)
+        self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
         # axial stiffness sum_e EA/l0 at each free DOF (scale of shifts)
         k_ax = self.EA / m.l0
         d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)

@@ -153,16 +153,21 @@ def solve(scene: Union[Scene, Model], increments: int = _D["increments"], formul
                       a["linear_solver"], substrate=a["substrate"])
     cfg = Settings(a["tol"], a["force_rtol"], a["max_iter"],
                    float(np.max(model.l0)) if a["max_step"] is None else a["max_step"])
-    state = State(0.0, model.X.copy(), np.zeros(model.npeel),
-                  np.zeros(model.npeel, bool), np.zeros(model.nelems, bool))
+    start = [State(0.0, model.X.copy(), np.zeros(model.npeel),
+                   np.zeros(model.npeel, bool), np.zeros(model.nelems, bool))]
+    state = start[0]
     ev0 = problem.evaluate(state.x, state.l_p, state.detached)
     result = Result(model, problem, a["store"])
     result.on_row = on_row
     stats0 = Stats()
     stats0.residuals.append(0.0)
     result._append(state, ev0, stats0, 0, np.zeros(0, np.int64))
+    F0 = ev0.R[:, np.unique(problem.presc_node)].copy()
+    # neither the first evaluation nor the first state is held through the run
+    # (the run lets go of each state once the next is booked)
+    del ev0, state
     try:
-        return run(problem, result, state, ev0, cfg, a["increments"], a["rtol"],
+        return run(problem, result, start.pop(), F0, cfg, a["increments"], a["rtol"],
                    a["max_cutbacks"], callback)
     finally:
         result.on_row = None

@@ -135,11 +135,12 @@ def inadmissible(problem, state, ev, cfg):
     return None
 
 
-def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
+def run(problem, result, state, F0, cfg, increments, rtol=None, max_cutbacks=8,
         callback=None):
     """Step along the load path, booking every admissible increment in
     ``result``; stops (with a status and message in ``result``) at the first
-    increment that fails or is not admissible."""
+    increment that fails or is not admissible.  ``F0``: the forces at the
+    prescribed nodes (``np.unique(problem.presc_node)``) at the start."""
     model = problem.model
 
     def book(n, previous, s, ev, stats):
@@ -174,7 +175,7 @@ def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
             out = step(n, state, taus[n])
             if out is None or not book(n, state, *out):
                 break
-            state = out[0]
+            state, out = out[0], None        # (its evaluation is not held: memory)
         return result
     # adaptive increments: the error of the piecewise-linear reaction curve
     # of the prescribed nodes, h2^2 |s2 - s1| / (4 (h1 + h2)) for slopes s1,
@@ -182,7 +183,7 @@ def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
     presc = np.unique(problem.presc_node)
     h_max, h_min = T / increments, T * 1e-9
     h = min(h_max, T * 1e-5)          # the first step has no error estimate
-    ts, Fs = [0.0], [ev0.R[:, presc].copy()]
+    ts, Fs = [0.0], [F0]
     F_scale = float(np.linalg.norm(Fs[0]))
     n = 0
     while state.tau < T * (1 - 1e-14):
@@ -218,7 +219,7 @@ def run(problem, result, state, ev0, cfg, increments, rtol=None, max_cutbacks=8,
         n += 1
         if not book(n, state, *out):
             break
-        state = out[0]
+        state, out = out[0], None
         if event:                        # no slope across the jump: start afresh
             ts, Fs = [], []
         ts.append(tau)

@@ -102,18 +102,25 @@ def _peeling_tangent(scene, increments, stop, formulation="paper"):
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
 def test_tangent_layouts_agree(formulation):
     """The full CSR matrix, the upper triangle QDLDL gets and the products of
-    a Tangent are one matrix (moving fronts: non-symmetric for the paper)."""
+    a Tangent (with and without the full matrix: the symmetric part from the
+    triangle plus the antisymmetric diagonal blocks) are one matrix (moving
+    fronts: non-symmetric for the paper)."""
     from skfem_peel.build import staple_pin
     # random orientations: the mirror pairs of the regular pin cancel the
     # non-symmetric parts of their junction blocks
     pb, T, ev = _peeling_tangent(staple_pin(contrast=10.0, bc="II", orientation="random",
                                             seed=1)[0], 50, 30, formulation)
     assert ev.moving.any()
+    # products without the full CSR matrix (QDLDL's pattern builds it on first use)
+    v = np.random.default_rng(1).standard_normal(T.shape[0])
+    Tv = T @ v
+    assert T._full is None and not pb.pattern.has_full
     K = T.full.toarray()
+    assert pb.pattern.has_full
+    np.testing.assert_allclose(Tv, K @ v, rtol=1e-12, atol=1e-14)
     S = 0.5 * (K + K.T)
     assert (np.abs(K - K.T).max() > 1e-12) == (formulation == "paper")
     np.testing.assert_allclose(T.upper.toarray(), np.triu(S), atol=1e-14)
-    v = np.random.default_rng(1).standard_normal(K.shape[0])
     np.testing.assert_allclose(T @ v, K @ v, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(T.diagonal(), np.diag(K), atol=0)
     shift = np.linspace(1.0, 2.0, K.shape[0])
