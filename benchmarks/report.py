@@ -166,12 +166,26 @@ def _scaling_rows(runs):
 
 def scaling(sc):
     cfg, malloc = sc["config"], []
-    for r in [r for r in sc.get("malloc_default", []) if "error" not in r]:
+    # the side-by-side runs: tuned settings (primary runs with glibc's defaults) or,
+    # in results of older runs, the defaults (primary runs tuned)
+    primary_default = cfg.get("primary_malloc") == "default"
+    side = sc.get("malloc_tuned" if primary_default else "malloc_default", [])
+    for r in [r for r in side if "error" not in r]:
         for t in [t for t in ok_runs(sc, r["backend"]) if t["levels"] == r["levels"]][:1]:
-            a, b = r["median_run"]["per_iteration"], t["median_run"]["per_iteration"]
+            d, tu = (t, r) if primary_default else (r, t)
+            a, b = d["median_run"]["per_iteration"], tu["median_run"]["per_iteration"]
             malloc.append((g(r["members"]), r["backend"], ns(a, r["members"]),
                            ns(b, r["members"]), f"{a / b:.2f}",
-                           f"{r['rss_peak_mb']:.0f} / {t['rss_peak_mb']:.0f}"))
+                           f"{d['rss_peak_mb']:.0f} / {tu['rss_peak_mb']:.0f}"))
+    malloc_text = (
+        "Every scaling process runs with glibc's default malloc; the largest onset size "
+        "is also run with `MALLOC_MMAP_MAX_=0 MALLOC_TRIM_THRESHOLD_=2^36` (freed memory "
+        "stays in the heap, so the large NumPy temporaries of an iteration do not "
+        "page-fault anew each time), side by side" if primary_default else
+        "Every scaling process runs with glibc's `MALLOC_MMAP_MAX_=0 "
+        "MALLOC_TRIM_THRESHOLD_=2^36` (freed memory stays in the heap, so the large NumPy "
+        "temporaries of an iteration do not page-fault anew each time); the largest onset "
+        "size is also run with the defaults, side by side")
     path = sorted(sc.get("path", []), key=lambda r: r["levels"])
     path_rows = rows((r["levels"], "", r["error"][:80], *[""] * 5) if "error" in r else (
         r["levels"], g(r["members"]), " ".join(map(str, m["iterations_per_increment"])),
@@ -189,6 +203,7 @@ def scaling(sc):
         onset_rows=_scaling_rows(sc.get("onset", [])),
         peeling_rows=_scaling_rows(sc.get("peeling", [])), malloc_rows=rows(malloc),
         malloc_ratio=", ".join(f"{m[4]} ({m[1]}, N = {m[0]})" for m in malloc) or "–",
+        malloc_text=malloc_text,
         **windows(sc, path))
 
 

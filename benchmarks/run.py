@@ -67,8 +67,11 @@ def scaling(quick):
     script = HERE / "scaling.py"
 
     cfg["malloc_env"] = common.MALLOC_ENV
+    # glibc's default malloc for every run; the tuned settings side by side at the
+    # largest onset size (they measured 0.51x, slower, in the run of 475aa57)
+    cfg["primary_malloc"] = "default"
 
-    def one(levels, backend, incs, reps, malloc=True):
+    def one(levels, backend, incs, reps, malloc=False):
         args = [script, "--levels", levels, "--backend", backend, "--increments", incs,
                 "--du", cfg["du"], "--repeats", reps, "--j-total", cfg["j_total"]]
         t0 = time.perf_counter()
@@ -97,10 +100,10 @@ def scaling(quick):
                 out[proto].append(one(lev, b, cfg[f"{proto}_increments"], cfg["repeats"][lev]))
     for lev in cfg["path_levels"]:
         out["path"].append(one(lev, "auto", cfg["path_increments"], 1))
-    # the malloc settings side by side: the largest onset size with glibc's defaults
-    out["malloc_default"] = [one(cfg["onset_levels"][-1], b, cfg["onset_increments"],
-                                 cfg["repeats"][cfg["onset_levels"][-1]], malloc=False)
-                             for b in cfg["backends"][:1]]
+    # the malloc settings side by side: the largest onset size with the tuned settings
+    out["malloc_tuned"] = [one(cfg["onset_levels"][-1], b, cfg["onset_increments"],
+                               cfg["repeats"][cfg["onset_levels"][-1]], malloc=True)
+                           for b in cfg["backends"][:1]]
     return out
 
 
