@@ -134,9 +134,16 @@ def section(res):
         L += ["", "The issue's memory target (store='history' at 10^6 members in <= 1 GB, "
               "about 1 kB per member) is missed: scene, model and problem hold "
               f"{base:.0f} B per member, the solve's working set (member states of the "
-              "iterate and its line-search trials, tangent sources, the CSC upper "
-              "triangle and the full CSR matrix for GMRES, QDLDL's factor and the copy "
-              f"`factors()` returns to check the pivots) adds {work:.0f} B."]
+              "iterate and its line-search trial or relaxed iterate, tangent sources, the "
+              "CSC upper triangle, QDLDL's factor and the copy `factors()` returns to "
+              f"check the pivots, GMRES's basis) adds {work:.0f} B."]
+        parts = d.get("parts_mb")
+        if parts:
+            L += ["", "The arrays of that run by part (MB; `parts_mb` of memory.py): " + ", ".join(
+                f"{k.replace('_', ' ')} {v:.0f}" for k, v in parts.items()
+                if k != "factor_nnz") + f" (the factor has {parts['factor_nnz']:,} nonzeros; "
+                "an iterate includes its evaluation; the working set holds two or three "
+                "iterates and one tangent)."]
     try:                                  # section 2's number at the same size
         sc = json.loads((HERE / "results.json").read_text())
         old = [r for r in sc["scaling"]["onset"] if r.get("backend") == "qdldl"
