@@ -2,6 +2,7 @@
 costs (:class:`Stats`), the iterate (:class:`Iterate`: a configuration with
 its residual and energies) and the convergence test (:func:`tolerance`)."""
 from dataclasses import dataclass, field
+from typing import Optional
 
 import numpy as np
 
@@ -60,9 +61,24 @@ class Iterate:
     g: np.ndarray            # energy gradient at the free DOFs (= internal force)
     r: np.ndarray            # residual: g without the substrate's contact forces
     norm: float              # ||r||_2
-    W: np.ndarray            # stored energy of every member
-    A: np.ndarray            # adhesion energy of every peeling strip
     on: np.ndarray           # nodes resting on the substrate (into Problem.c_nodes)
+    _energies: Optional[tuple] = field(default=None, repr=False)
+
+    def _energy(self) -> tuple:
+        if self._energies is None:
+            self._energies = self.ev.problem.energy(self.ev)
+        return self._energies
+
+    @property
+    def W(self) -> np.ndarray:
+        """Stored energy of every member (computed on first use: only the
+        energy merit and the relaxation of the consistent formulation ask)."""
+        return self._energy()[0]
+
+    @property
+    def A(self) -> np.ndarray:
+        """Adhesion energy of every peeling strip (on first use, as ``W``)."""
+        return self._energy()[1]
 
     def energy_change(self, other: "Iterate") -> float:
         """``Phi(other) - Phi(self)``, summed member by member (the
@@ -74,8 +90,12 @@ class Iterate:
         return 64 * EPS * float(np.sum(np.abs(self.W)) + np.sum(np.abs(self.A)))
 
     def finite(self) -> bool:
-        return bool(np.isfinite(self.norm) and np.all(np.isfinite(self.W))
-                    and np.all(np.isfinite(self.ev.l_p)))
+        """No NaN or infinity in the residual, the member state or the peel
+        lengths (a sum is finite only when every term is)."""
+        ms = self.ev.ms
+        return bool(np.isfinite(self.norm) and np.isfinite(np.sum(ms.N))
+                    and np.isfinite(np.sum(ms.lambda_e)) and np.isfinite(np.sum(ms.l_star))
+                    and np.isfinite(np.sum(self.ev.l_p)))
 
 
 def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
@@ -88,8 +108,7 @@ def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
     g = problem.residual(ev)
     on, gn = problem.contact_set(x, g)
     r = problem.remove_contact_forces(g, on, gn)
-    W, A = problem.energy(ev)
-    return Iterate(x, ev, g, r, float(np.linalg.norm(r)), W, A, on)
+    return Iterate(x, ev, g, r, float(np.linalg.norm(r)), on)
 
 
 def tolerance(problem: Problem, it: Iterate, cfg: Settings) -> float:
