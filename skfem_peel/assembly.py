@@ -49,7 +49,6 @@ class Pattern:
         self._build(t, dof, free, ndofs, full, lower=True)
 
     def _build(self, t, dof, free, ndofs, full, lower):
-        nel = t.shape[1]
         reduced = np.full(ndofs, -1, dtype=np.int64)
         reduced[free] = np.arange(free.size)
         self.n = n = free.size
@@ -59,13 +58,7 @@ class Pattern:
         self.fpos = fpos = np.full(dof.shape[1], -1, dtype=np.int64)
         fpos[fnodes] = np.arange(fnodes.size)
         self.nfn = nfn = fnodes.size
-        # incidence of the free nodes on the elements (diagonal blocks)
-        ends = np.concatenate((t[0], t[1]))
-        elem = np.tile(np.arange(nel), 2)
-        keep = fpos[ends] >= 0
-        self.incidence = coo_matrix(
-            (np.ones(int(keep.sum())), (fpos[ends[keep]], elem[keep])),
-            shape=(nfn, nel)).tocsr()
+        self._incidence = None
         # elements between two free nodes (off-diagonal blocks)
         self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0]
         self.t0, self.t1 = np.ascontiguousarray(t[0]), np.ascontiguousarray(t[1])
@@ -125,6 +118,22 @@ class Pattern:
         cc, nn = np.nonzero(rd >= 0)
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
         self.diag_src = 9 * fpos[dof_node] + 4 * dof_comp
+
+    @property
+    def incidence(self):
+        """Incidence of the free nodes on the elements (CSR, ``(nfn, nelems)``):
+        the diagonal blocks are its product with the element blocks.  Built on
+        first use (the compiled kernels assemble without it)."""
+        if self._incidence is None:
+            t0, t1, fpos = self.t0, self.t1, self.fpos
+            nel = t0.size
+            ends = np.concatenate((t0, t1))
+            elem = np.tile(np.arange(nel), 2)
+            keep = fpos[ends] >= 0
+            self._incidence = coo_matrix(
+                (np.ones(int(keep.sum())), (fpos[ends[keep]], elem[keep])),
+                shape=(self.nfn, nel)).tocsr()
+        return self._incidence
 
     def ensure_full(self) -> None:
         """Build the full CSR index arrays if they were left out."""
