@@ -152,12 +152,12 @@ def section(res):
         old = []
     if big and old and old[0].get("median_run"):
         o = old[0]
+        tuned = o.get("malloc_tuned", True)
         L += ["", f"Section 2 reports {_ns(o, o['median_run']['per_iteration'])} "
-              f"ns/member/iteration at this size (NumPy kernels): that run used the "
-              "tuned glibc malloc settings, which its own side-by-side table measures "
-              "slower than the defaults used here; the NumPy row above is the "
-              "comparison that counts (same run, same settings, one after the other).  "
-              "On this shared 2-core machine the absolute numbers move between runs "
+              "ns/member/iteration at this size (its own run: the kernels chosen "
+              "automatically, numba here, and glibc's "
+              f"{'tuned' if tuned else 'default'} malloc).  On this shared 2-core "
+              "machine the absolute numbers move between runs by 10-30 % "
               "(CHANGELOG.md); the ratios within a run hold."]
     return "\n".join(L) + "\n"
 
