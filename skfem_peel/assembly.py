@@ -42,10 +42,11 @@ class Pattern:
     ``full``: whether the index arrays of the full CSR matrix are built now
     (SuperLU factors it every iteration) or on first use (QDLDL factors the
     lower triangle and multiplies without it; its SuperLU fallback builds
-    them): a third of the pattern's memory."""
+    them): 40 % of the pattern's memory."""
 
     def __init__(self, t, dof, free, ndofs, full: bool = True):
         self._args = (t, dof, free, ndofs)
+        self._incidence = None
         self._build(t, dof, free, ndofs, full, lower=True)
 
     def _build(self, t, dof, free, ndofs, full, lower):
@@ -58,7 +59,6 @@ class Pattern:
         self.fpos = fpos = np.full(dof.shape[1], -1, dtype=np.int64)
         fpos[fnodes] = np.arange(fnodes.size)
         self.nfn = nfn = fnodes.size
-        self._incidence = None
         # elements between two free nodes (off-diagonal blocks)
         self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0]
         self.t0, self.t1 = np.ascontiguousarray(t[0]), np.ascontiguousarray(t[1])

@@ -232,9 +232,9 @@ class PaperStart:
     from whose solution the paper's criterion then converges in one or two.
     A cascade lasts several increments, so the choice is carried over: after
     an increment that costs more than ``SWITCH_ITER`` iterations from the
-    predictor (or needed the restart), the next ones start from the
-    consistent solution, until one of them costs at most ``QUIET`` iterations
-    (the cascade is over)."""
+    predictor (a restart's wasted iterations count too), the next ones start
+    from the consistent solution, until one of them costs at most ``QUIET``
+    iterations (the cascade is over)."""
 
     def __init__(self):
         self.consistent = PAPER_FIRST == "consistent"
