@@ -1,6 +1,7 @@
 """Peak memory of a run by part, one process per measurement (issue #11).
 
     python benchmarks/memory.py --levels 9     # prints one JSON line
+    python benchmarks/memory.py --branching 4,4,4,4,4,4,4,4,3,4   # 1 070 421 members
 
 The hierarchy of ``scaling.py`` (onset window, 3 increments, QDLDL,
 ``store="history"``); the resident set (current and peak, MB) after building
@@ -14,6 +15,7 @@ one tangent, the stored history.
 """
 import argparse
 import json
+import os
 import resource
 
 import common  # thread pinning before numpy
@@ -24,7 +26,13 @@ import scaling
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--levels", type=int, default=8)
+    p.add_argument("--branching", default=None,
+                   help="children per junction, one per level and one for the leaves "
+                        "(comma list; replaces --levels): 4,4,4,4,4,4,4,4,3,4 gives "
+                        "1 070 421 members")
     a = p.parse_args()
+    import numpy as np
+
     import skfem_peel as sp
     from skfem_peel.problem import Problem
 
@@ -41,8 +49,15 @@ def main():
         return dict(current=current,
                     peak=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)
 
-    out = dict(levels=a.levels, machine=common.machine(), start=rss())
-    scene, _ = scaling.scene(a.levels, 0.1, 3)
+    out = dict(levels=a.levels, machine=common.machine(), start=rss(),
+               malloc={k: v for k, v in os.environ.items() if k.startswith("MALLOC_")})
+    if a.branching:
+        from skfem_peel.build import hierarchy
+        b = [int(v) for v in a.branching.split(",")]
+        out.update(levels=len(b) - 1, branching=b)
+        scene, _ = hierarchy(len(b) - 1, branching=b, J=1.0 / float(np.prod(b)), delta=0.3)
+    else:
+        scene, _ = scaling.scene(a.levels, 0.1, 3)
     out["scene"] = rss()
     model = scene.compile()
     out["members"] = model.nelems
@@ -54,7 +69,7 @@ def main():
                    linear_solver="qdldl")
     out["solve"] = rss()
     out["status"] = res.status
-    out["parts_mb"] = parts(scene, model, res)
+    out["parts_mb"] = parts(scene, model, res, rss)
     print(json.dumps(out))
 
 
@@ -82,28 +97,41 @@ def _arrays(obj, depth=4):
             yield from _arrays(v, depth - 1)
 
 
+def _root(a):
+    """The array that owns the memory of ``a`` (``a`` itself unless a view)."""
+    import numpy as np
+    while isinstance(a.base, np.ndarray):
+        a = a.base
+    return a
+
+
 def _mb(*objs, skip=()):
-    """MB of the distinct array buffers ``objs`` hold (buffers of ``skip``
-    not counted: views and shared arrays once)."""
-    seen = {a.__array_interface__["data"][0] for o in skip for a in _arrays(o)}
+    """MB of the distinct memory ``objs`` hold (what ``skip`` holds not
+    counted; a view counts as the array it views, every array once)."""
+    seen = {id(_root(a)) for o in skip for a in _arrays(o)}
     total = 0
     for o in objs:
         for a in _arrays(o):
-            key = a.__array_interface__["data"][0]
-            if key not in seen:
-                seen.add(key)
-                total += a.nbytes
+            r = _root(a)
+            if id(r) not in seen:
+                seen.add(id(r))
+                total += r.nbytes
     return total / 2**20
 
 
-def parts(scene, model, res):
+def parts(scene, model, res, rss):
     """What the data structures of a run hold, MB by part (arrays only; the
     Python strings of the names are not counted): the scene, the compiled
     model (without what it shares with the scene), the problem (the sparsity
-    pattern and the rest), QDLDL's factor, one evaluation and one Newton
-    iterate (the working set holds two or three), one tangent (sources and
-    the triangle QDLDL factors) and the stored history."""
+    pattern and the rest), QDLDL's factor (the arrays ``factors()`` returns)
+    and the resident set QDLDL's solver object adds when it is built (its own
+    copies of the matrix, the permuted matrix and the factor, 64-bit
+    indices), one evaluation and one Newton iterate (the working set holds
+    two), one tangent (sources and the triangle QDLDL factors) and the stored
+    history.  (Also runs on earlier versions of the package, for the
+    side-by-side study.)"""
     import numpy as np
+    import qdldl
     from skfem_peel.iterate import Stats, iterate
     from skfem_peel.problem import Problem, State
     pb = Problem(model, "paper", "slack", linear_solver="qdldl")
@@ -112,17 +140,26 @@ def parts(scene, model, res):
     it = iterate(pb, st, st.x.copy(), Stats())
     K = pb.tangent(it.x, it.ev)
     U = K.upper
+    tangent = _mb(K.src, U)
+    r0 = rss()["current"]
+    solver = qdldl.Solver(U, upper=True)
+    qdldl_rss = rss()["current"] - r0
+    del solver
     du, _ = pb.linear.solve_spd(K, -it.r)
     L, D, P = pb.linear._qd.factors()          # (D and its inverse are held)
+    ev = it.ev
+    g = getattr(ev, "g", None)
     return dict(
         scene=_mb(scene), model=_mb(model, skip=(scene,)),
         pattern=_mb(pb.pattern, skip=(model,)),
         problem_rest=_mb(pb, skip=(model, pb.pattern)),
         factor=(L.data.nbytes + L.indices.nbytes + L.indptr.nbytes + 2 * D.nbytes
                 + P.nbytes) / 2**20,
-        evaluation=_mb(it.ev.ms, it.ev.R, it.ev.l_p, it.ev.active, it.ev.moving),
+        qdldl_rss=qdldl_rss,
+        evaluation=_mb(ev.ms, ev.R if g is None else g, ev.l_p, ev.active, ev.moving,
+                       skip=(model, scene, pb, it.x)),
         iterate=_mb(it, skip=(model, scene, pb)),
-        tangent=_mb(K.src, U),
+        tangent=tangent,
         history=_mb(*[getattr(res, k) for k in res._ROWS]),
         factor_nnz=int(L.nnz))
 

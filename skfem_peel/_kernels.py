@@ -65,6 +65,19 @@ def internal_forces(N, n, t0, t1, R):  # pragma: no cover - compiled
             R[c, a] -= f
 
 @_jit
+def internal_forces_x(N, l, x, t0, t1, R):  # pragma: no cover - compiled
+    """:func:`internal_forces` with ``n = (x_b - x_a) / l`` (as the fused
+    evaluation computes it)."""
+    R[:] = 0.0
+    for e in range(t0.size):
+        a, b = t0[e], t1[e]
+        for c in range(3):
+            f = N[e] * ((x[c, b] - x[c, a]) / l[e])
+            R[c, b] += f
+            R[c, a] -= f
+
+
+@_jit
 def tangent_sources(N, dN_dl, l, n, N_floor, t0, t1, fpos, internal, nfn,
                      src):  # pragma: no cover - compiled
     # diagonal blocks: sum of k over the elements at each free node;
@@ -99,6 +112,53 @@ def tangent_sources(N, dN_dl, l, n, N_floor, t0, t1, fpos, internal, nfn,
         for i in range(3):
             for j in range(3):
                 v = (ax - geo) * n[i, e] * n[j, e]
+                if i == j:
+                    v += geo
+                src[off + 9 * p + 3 * i + j] = -v
+
+
+@_jit
+def tangent_sources_x(N, dN_dl, l, x, N_floor, t0, t1, fpos, internal, nfn,
+                      src):  # pragma: no cover - compiled
+    """:func:`tangent_sources` of a lean member state: the unit vectors are
+    computed from the positions ``x`` (``n = (x_b - x_a) / l``)."""
+    src[:9 * nfn] = 0.0
+    k = np.empty(9)
+    nv = np.empty(3)
+    for e in range(t0.size):
+        a, b = t0[e], t1[e]
+        fa, fb = fpos[a], fpos[b]
+        if fa < 0 and fb < 0:
+            continue
+        for i in range(3):
+            nv[i] = (x[i, b] - x[i, a]) / l[e]
+        floor = N_floor / l[e]
+        geo = max(N[e] / l[e], floor)
+        ax = max(dN_dl[e], floor)
+        for i in range(3):
+            for j in range(3):
+                k[3 * i + j] = (ax - geo) * nv[i] * nv[j]
+        k[0] += geo
+        k[4] += geo
+        k[8] += geo
+        if fa >= 0:
+            for q in range(9):
+                src[9 * fa + q] += k[q]
+        if fb >= 0:
+            for q in range(9):
+                src[9 * fb + q] += k[q]
+    off = 9 * nfn
+    for p in range(internal.size):
+        e = internal[p]
+        a, b = t0[e], t1[e]
+        for i in range(3):
+            nv[i] = (x[i, b] - x[i, a]) / l[e]
+        floor = N_floor / l[e]
+        geo = max(N[e] / l[e], floor)
+        ax = max(dN_dl[e], floor)
+        for i in range(3):
+            for j in range(3):
+                v = (ax - geo) * nv[i] * nv[j]
                 if i == j:
                     v += geo
                 src[off + 9 * p + 3 * i + j] = -v
@@ -182,11 +242,13 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
 
 @_jit
 def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA_p, Jb,
-             l_p_n, detached, paper, l_p0, warm, rtol, maxiter, l_p, active, moving,
-             l, n, l_star, lam_e, N, dN_dl, slack, R):  # pragma: no cover - compiled
+             l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, l_p, active, moving,
+             l, N, dN_dl, slack, R):  # pragma: no cover - compiled
     """One configuration in two passes: the return map of every attached
     front at its junction (eqs. 17-22) moving the front to X_e + l_p n_p
-    (eq. 1), then the member state (eqs. 9-13) and the internal forces."""
+    (eq. 1), then the member state (eqs. 9-13: the lean one, ``n``, ``l*``
+    and ``lambda_e`` are not stored) and the internal forces at the free
+    nodes (``R[:, fpos[node]]``; ``fpos`` is -1 at the others)."""
     for i in range(l_p_n.size):
         l_p[i], active[i] = l_p_n[i], False
         if not detached[i]:
@@ -204,10 +266,16 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         a, b = t0[e], t1[e]
         p = peel_of[e]
         d0, d1, d2 = x[0, b] - x[0, a], x[1, b] - x[1, a], x[2, b] - x[2, a]
-        ls = l0[e] + (l_p[p] if p >= 0 else 0.0)
-        Ne = _store(e, d0, d1, d2, ls, _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p]),
-                    l, n, l_star, lam_e, N, dN_dl, slack)
-        for c in range(3):
-            fc = Ne * n[c, e]
-            R[c, b] += fc
-            R[c, a] -= fc
+        ls = l0[e] + (l_p[p] if p >= 0 else 0.0)              # eq. 11
+        le, _, Ne, dNe, sl = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
+        l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        f0, f1, f2 = Ne * (d0 / le), Ne * (d1 / le), Ne * (d2 / le)   # N n
+        fb, fa = fpos[b], fpos[a]
+        if fb >= 0:
+            R[0, fb] += f0
+            R[1, fb] += f1
+            R[2, fb] += f2
+        if fa >= 0:
+            R[0, fa] -= f0
+            R[1, fa] -= f1
+            R[2, fa] -= f2

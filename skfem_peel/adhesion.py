@@ -96,18 +96,29 @@ class Adhesion:
     def __init__(self, J, b):
         self.b = np.asarray(b, dtype=float)
         self.profiles = []
-        self.J_const = np.zeros(len(J))
         groups = {}
-        for i, Ji in enumerate(J):
-            if isinstance(Ji, Profile):
-                groups.setdefault(id(Ji), (Ji, []))[1].append(i)
-            else:
-                self.J_const[i] = Ji
+        J = np.asarray(J)
+        if J.dtype != object:                   # uniform substrates: no profile
+            self.J_const = np.asarray(J, dtype=float)     # (shared: never written)
+        else:
+            self.J_const = np.zeros(len(J))
+            for i, Ji in enumerate(J):
+                if isinstance(Ji, Profile):
+                    groups.setdefault(id(Ji), (Ji, []))[1].append(i)
+                else:
+                    self.J_const[i] = Ji
         self.groups = [(p, np.array(ix, dtype=np.int64)) for p, ix in groups.values()]
         self.profiled = np.zeros(len(J), bool)
         for _, ix in self.groups:
             self.profiled[ix] = True
         self.any_profile = bool(self.groups)
+
+    def Jb_all(self, l_p):
+        """:meth:`Jb` of every peeling member (no index arrays on a uniform
+        substrate)."""
+        if not self.any_profile:
+            return self.J_const * self.b, np.zeros(l_p.shape)
+        return self.Jb(np.arange(l_p.size), l_p)
 
     def Jb(self, members, l_p):
         """``J b`` and ``d(J b)/dl_p`` for peeling members ``members`` at ``l_p``."""

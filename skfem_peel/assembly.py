@@ -22,7 +22,7 @@ fronts are dropped when the pattern is built (static condensation of the
 known DOFs).
 """
 import numpy as np
-from scipy.sparse import coo_matrix, csc_matrix, csr_matrix
+from scipy.sparse import coo_matrix, csc_matrix, csr_matrix, diags
 
 from . import fast
 from .truss import tangent_blocks
@@ -50,17 +50,18 @@ class Pattern:
         self._build(t, dof, free, ndofs, full, lower=True)
 
     def _build(self, t, dof, free, ndofs, full, lower):
-        reduced = np.full(ndofs, -1, dtype=np.int64)
+        ix = _index(max(ndofs, dof.shape[1]) + 1)
+        reduced = np.full(ndofs, -1, dtype=ix)
         reduced[free] = np.arange(free.size)
         self.n = n = free.size
-        self.reduced = reduced
         rd = reduced[dof]                                     # (3, nnodes)
+        del reduced
         fnodes = np.nonzero(np.any(rd >= 0, axis=0))[0]       # nodes with a free DOF
-        self.fpos = fpos = np.full(dof.shape[1], -1, dtype=np.int64)
+        self.fpos = fpos = np.full(dof.shape[1], -1, dtype=ix)
         fpos[fnodes] = np.arange(fnodes.size)
         self.nfn = nfn = fnodes.size
         # elements between two free nodes (off-diagonal blocks)
-        self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0]
+        self.internal = internal = np.nonzero((fpos[t[0]] >= 0) & (fpos[t[1]] >= 0))[0].astype(ix)
         self.t0, self.t1 = np.ascontiguousarray(t[0]), np.ascontiguousarray(t[1])
         nint = internal.size
         self.nsrc = 9 * (nfn + nint)
@@ -113,11 +114,12 @@ class Pattern:
             self.perm = srcs if self.direct else None
             self.gather = gather
         # source position of every free DOF's diagonal entry (LM shifts)
-        dof_node = np.empty(n, dtype=np.int64)
-        dof_comp = np.empty(n, dtype=np.int64)
+        dof_node = np.empty(n, dtype=ix)
+        dof_comp = np.empty(n, dtype=ix)
         cc, nn = np.nonzero(rd >= 0)
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
-        self.diag_src = 9 * fpos[dof_node] + 4 * dof_comp
+        del cc, nn
+        self.diag_src = (9 * fpos[dof_node].astype(it) + 4 * dof_comp).astype(it)
 
     @property
     def incidence(self):
@@ -140,18 +142,26 @@ class Pattern:
         if not self.has_full:
             self._build(*self._args, full=True, lower=False)
 
-    def antisymmetric_product(self, src, v):
-        """``A v`` for the antisymmetric part ``A`` of the diagonal blocks of
-        ``src`` (the only part of ``K_ff`` that is not symmetric: the peel
-        fronts' term of eq. 26 under the paper's criterion)."""
-        d = src[:9 * self.nfn].reshape(self.nfn, 3, 3)
-        nd = self.node_dofs
-        vn = np.where(nd >= 0, v[nd], 0.0)                   # (3, nfn)
-        y = 0.5 * (np.einsum('kij,jk->ik', d, vn) - np.einsum('kji,jk->ik', d, vn))
+    def node_block_product(self, rows, blocks, v):
+        """``B v`` for 3x3 ``blocks`` (k, 9) on the diagonal blocks of the
+        free nodes ``rows`` (positions in ``fpos`` order; entries of
+        prescribed DOFs dropped)."""
+        nd = self.node_dofs[:, rows]                          # (3, k)
+        vn = np.where(nd >= 0, v[nd], 0.0)
+        y = np.einsum('kij,jk->ik', blocks.reshape(-1, 3, 3), vn)
         out = np.zeros_like(v)
         ok = nd >= 0
         out[nd[ok]] = y[ok]
         return out
+
+    def node_block_matrix(self, rows, blocks):
+        """The blocks of :meth:`node_block_product` as a sparse matrix."""
+        nd = self.node_dofs[:, rows]                          # (3, k)
+        r = np.repeat(nd, 3, axis=0)                          # row dof of entry (i, j)
+        c = np.tile(nd, (3, 1))
+        vals = blocks.T                                       # (9, k): entry 3 i + j
+        ok = (r >= 0) & (c >= 0)
+        return coo_matrix((vals[ok], (r[ok], c[ok])), shape=(self.n, self.n)).tocsr()
 
     def assemble(self, k, ss_extra=None, start_nodes=None, symmetric=True):
         """``K_ff`` from symmetric 3x3 blocks ``k`` (3, 3, nelems), as a :class:`Tangent`.
@@ -200,7 +210,14 @@ class Pattern:
 class Tangent:
     """``K_ff`` on a :class:`Pattern`: built on demand as the full CSR matrix
     (SuperLU, products) or as the upper triangle of its symmetric part in CSC
-    form (QDLDL)."""
+    form (QDLDL).
+
+    A non-symmetric tangent (the paper's criterion at moving fronts: only
+    diagonal blocks are not symmetric) is split when its triangle is built:
+    the sources keep the symmetric part and the antisymmetric part of the
+    few blocks that have one is kept aside.  :meth:`release_sources` then
+    drops the sources: the triangle (and those blocks) are the whole matrix.
+    """
 
     def __init__(self, pattern, src, symmetric):
         self.pattern = pattern
@@ -208,6 +225,7 @@ class Tangent:
         self.symmetric = symmetric
         self.shape = (pattern.n, pattern.n)
         self._full = self._upper = None
+        self._asym = None            # (free-node rows, (k, 9) antisymmetric blocks)
 
     def _gather(self, src, lower):
         p = self.pattern
@@ -215,53 +233,94 @@ class Tangent:
             return src[p.lower_perm if lower else p.perm]
         return (p.lower_gather if lower else p.gather) @ src
 
+    def _split(self) -> None:
+        """Move the antisymmetric part of the diagonal blocks out of the
+        sources (in place: no copy of them)."""
+        if self.symmetric or self._asym is not None:
+            return
+        nfn = self.pattern.nfn
+        d = self.src[:9 * nfn].reshape(nfn, 9)
+        a = 0.5 * (d - d[:, _T9])
+        rows = np.nonzero(np.any(a != 0.0, axis=1))[0]
+        blocks = a[rows]
+        del a
+        d[rows] -= blocks                                 # (d + d^T) / 2 there
+        self._asym = (rows, blocks)
+
+    def _derived(self, src):
+        new = Tangent(self.pattern, src, self.symmetric)
+        new._asym = self._asym
+        return new
+
     @property
     def full(self):
         """``K_ff`` as CSR."""
         if self._full is None:
-            p = self.pattern
-            p.ensure_full()
-            self._full = csr_matrix((self._gather(self.src, False), p.indices, p.indptr),
-                                    shape=self.shape)
+            if self.src is None:                # released: U + U^T - diag(U)
+                U = self._upper
+                K = U + U.T - diags(self.diagonal())
+            else:
+                p = self.pattern
+                p.ensure_full()
+                K = csr_matrix((self._gather(self.src, False), p.indices, p.indptr),
+                               shape=self.shape)
+            if self._asym is not None and len(self._asym[0]):
+                K = K + self.pattern.node_block_matrix(*self._asym)
+            self._full = K.tocsr()
         return self._full
+
+    def release_sources(self) -> None:
+        """Keep only the upper triangle of the symmetric part (and the
+        antisymmetric blocks of a non-symmetric tangent): the sources
+        (``9 (nfn + nint)`` numbers) are then not held while QDLDL factors it
+        and GMRES iterates; products, shifts and a SuperLU fallback work from
+        the triangle."""
+        if self.src is not None:
+            self.upper
+            self.src = None
 
     @property
     def upper(self):
         """Upper triangle of ``(K + K^T) / 2`` as CSC (the lower one in CSR order)."""
         if self._upper is None:
             p = self.pattern
-            src = self.src
-            if not self.symmetric:             # only the diagonal blocks are not
-                src = src.copy()
-                d = src[:9 * p.nfn].reshape(p.nfn, 9)
-                d[...] = 0.5 * (d + d[:, _T9])
-            self._upper = csc_matrix((self._gather(src, True), p.lower_indices,
+            self._split()
+            self._upper = csc_matrix((self._gather(self.src, True), p.lower_indices,
                                       p.lower_indptr), shape=self.shape)
         return self._upper
 
     def diagonal(self):
+        if self.src is None:
+            # in the CSC upper triangle a column's diagonal entry is its last
+            return self._upper.data[self._upper.indptr[1:] - 1]
         return self.src[self.pattern.diag_src]
 
     def shifted(self, shift):
         """``K + diag(shift)`` on the same pattern."""
+        if self.src is None:
+            new = self._derived(None)
+            new._upper = U = self._upper.copy()
+            U.data[U.indptr[1:] - 1] += shift
+            return new
         src = self.src.copy()
         src[self.pattern.diag_src] += shift            # one source per DOF
-        return Tangent(self.pattern, src, self.symmetric)
+        return self._derived(src)
 
     def with_node_blocks(self, nodes, blocks):
         """``K`` plus the symmetric 3x3 ``blocks`` (3, 3, k) on the diagonal
         blocks of ``nodes`` (k,) (entries of prescribed DOFs are dropped)."""
+        assert self.src is not None, "node blocks are added before the factorization"
         src = self.src.copy()
         d = src[:9 * self.pattern.nfn].reshape(self.pattern.nfn, 9)
         np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
-        return Tangent(self.pattern, src, self.symmetric)
+        return self._derived(src)
 
     def __matmul__(self, v):
         if self._full is None and np.ndim(v) == 1:
             U = self.upper                  # symmetric part: U + U^T - diag(U)
             y = U @ v + U.T @ v - self.diagonal() * v
-            if not self.symmetric:          # + the antisymmetric diagonal blocks
-                y += self.pattern.antisymmetric_product(self.src, v)
+            if self._asym is not None and len(self._asym[0]):
+                y += self.pattern.node_block_product(*self._asym, v)   # antisymmetric part
             return y
         return self.full @ v
 

@@ -26,6 +26,14 @@ class SolveError(RuntimeError):
         if status is not None:
             self.status = status
 
+    def kept(self) -> "SolveError":
+        """This error without its traceback, to be kept while the solve goes
+        on: the traceback holds the frames of the failed iteration and with
+        them its whole working set (iterates, trial steps, the tangent)."""
+        self.__traceback__ = None
+        self.__context__ = None
+        return self
+
 
 def one_line(message) -> str:
     r"""``message`` as one printable line: line breaks folded into spaces,

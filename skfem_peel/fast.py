@@ -89,11 +89,24 @@ def internal_forces(N, n, t, nnodes):
     return R
 
 
+def internal_forces_x(N, l, x, t0, t1, nnodes):
+    """:func:`skfem_peel.truss.internal_forces` with the unit vectors computed
+    from the positions (a lean member state), compiled."""
+    R = np.empty((3, nnodes))
+    _kernels().internal_forces_x(N, l, x, t0, t1, R)
+    return R
+
+
 def tangent_sources(ms, N_floor, pattern, src):
     """Fill the sources of :meth:`skfem_peel.assembly.Pattern.assemble`
     (diagonal blocks, then the off-diagonal ones) from the member state, in
     one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
     never stored."""
+    if ms.lean:                          # unit vectors from the positions
+        _kernels().tangent_sources_x(ms.N, ms.dN_dl, ms.l, ms.geometry.x, float(N_floor),
+                                     pattern.t0, pattern.t1, pattern.fpos,
+                                     pattern.internal, pattern.nfn, src)
+        return
     _kernels().tangent_sources(ms.N, ms.dN_dl, ms.l, np.ascontiguousarray(ms.n),
                                float(N_floor), pattern.t0, pattern.t1, pattern.fpos,
                                pattern.internal, pattern.nfn, src)
@@ -117,14 +130,18 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     """:meth:`skfem_peel.problem.Problem.evaluate`'s return map, fronts,
     member state and internal forces in one compiled call (uniform
     substrates, the paper's or the consistent criterion); moves the fronts in
-    ``x``.  Returns ``(l_p, active, moving, member state arrays, R)``."""
+    ``x``.  Returns ``(l_p, active, moving, (l, N, dN_dl, slack), g)``: the
+    arrays of a lean member state and the residual at the free DOFs (needs
+    a pattern: at least one free DOF)."""
     m = problem.model
     ne, npl = m.nelems, m.npeel
     l_p, active, moving = np.empty(npl), np.empty(npl, bool), np.empty(npl, bool)
-    ms = (np.empty(ne), np.empty((3, ne)), np.empty(ne), np.empty(ne), np.empty(ne),
-          np.empty(ne), np.empty(ne, dtype=bool))
-    R = np.empty((3, m.nnodes))
-    Jb, _ = m.adhesion.Jb(problem.all_p, l_p_n)
+    ms = (np.empty(ne), np.empty(ne), np.empty(ne), np.empty(ne, dtype=bool))
+    # internal forces at the free nodes only (fpos: -1 elsewhere): what the
+    # residual needs, without a (3, nnodes) array
+    fpos = problem.pattern.fpos
+    R = np.empty((3, problem.pattern.nfn))
+    Jb, _ = m.adhesion.Jb_all(l_p_n)
     _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
                         problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
                         problem.EA_p, np.ascontiguousarray(Jb, dtype=float),
@@ -132,5 +149,6 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
                         problem.formulation == "paper",
                         np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
                         l_p0 is not None, float(rtol), int(maxiter),
-                        l_p, active, moving, *ms, R)
-    return l_p, active, moving, ms, R
+                        fpos, l_p, active, moving, *ms, R)
+    g = R[problem.free_comp, fpos[problem.free_node]]         # eq. 3 at the free DOFs
+    return l_p, active, moving, ms, g

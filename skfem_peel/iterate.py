@@ -1,6 +1,7 @@
 """What the Newton iteration of an increment works on: its settings, what it
 costs (:class:`Stats`), the iterate (:class:`Iterate`: a configuration with
-its residual and energies) and the convergence test (:func:`tolerance`)."""
+its residual and energies, :class:`Summary`: what a merit compares of one
+that is not kept) and the convergence test (:func:`tolerance`)."""
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -91,11 +92,32 @@ class Iterate:
 
     def finite(self) -> bool:
         """No NaN or infinity in the residual, the member state or the peel
-        lengths (a sum is finite only when every term is)."""
+        lengths (a sum is finite only when every term is; ``l* = l0 + l_p``
+        and ``lambda_e = l / l*`` are finite when ``l`` and ``l_p`` are)."""
         ms = self.ev.ms
         return bool(np.isfinite(self.norm) and np.isfinite(np.sum(ms.N))
-                    and np.isfinite(np.sum(ms.lambda_e)) and np.isfinite(np.sum(ms.l_star))
-                    and np.isfinite(np.sum(self.ev.l_p)))
+                    and np.isfinite(np.sum(ms.l)) and np.isfinite(np.sum(self.ev.l_p)))
+
+
+@dataclass
+class Summary:
+    """What a merit function compares of an iterate that is not kept: its
+    residual norm, whether it is finite and (for the energy merit) its
+    energies member by member."""
+    norm: float
+    ok: bool
+    W: Optional[np.ndarray] = None
+    A: Optional[np.ndarray] = None
+
+    @classmethod
+    def of(cls, it: Iterate, energies: bool) -> "Summary":
+        ok = it.finite()
+        return cls(it.norm, ok, *(it._energy() if energies and ok else (None, None)))
+
+    def finite(self) -> bool:
+        return self.ok
+
+    energy_change = Iterate.energy_change
 
 
 def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,

@@ -105,6 +105,13 @@ class LinearSolver:
         self._last = lu.solve
         return du, None
 
+    def release(self) -> None:
+        """Forget the last factorization's solve (chord steps end with the
+        Newton iteration): its tangent, GMRES operator or SuperLU factors are
+        then not held between increments.  QDLDL's factor object stays (its
+        symbolic analysis serves the next factorization)."""
+        self._last = None
+
     def resolve(self, rhs):
         """Solve with the factorization of the last :meth:`solve_spd` or
         :meth:`solve` again (a chord step: no new factorization); None when
@@ -120,6 +127,8 @@ class LinearSolver:
         import qdldl
 
         U = T.upper                     # upper triangle of the symmetric part, CSC
+        if isinstance(T, Tangent):
+            T.release_sources()         # (symmetric: the triangle is all of it)
         # the symbolic factorization is reused only for the same pattern
         # (qdldl's update() does not check it)
         key = T.pattern if isinstance(T, Tangent) else (U.shape, U.indptr.tobytes(),

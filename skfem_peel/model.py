@@ -172,10 +172,13 @@ def compile_scene(scene: Scene) -> Model:
     frac = int_j / k[int_strip]
     X_int = Xa[:, int_strip] + (Xb - Xa)[:, int_strip] * frac
     X = np.ascontiguousarray(np.hstack((X_user, c["front"][:, peel_strip], X_int)))
-    t = np.vstack((t0, t1)).astype(np.int64)
+    # one connectivity array, the mesh's (int32 up to 2^31 nodes)
+    t = np.vstack((t0, t1)).astype(np.int32 if X.shape[1] < 2**31 - 1 else np.int64)
+    del t0, t1
     L = np.sqrt(np.sum((Xb - Xa) ** 2, axis=0))
     l0 = (L / k)[elem_strip]
-    mesh = MeshLine3D(X, t.astype(np.int32))
+    mesh = MeshLine3D(X, t)
+    t = mesh.t
     # scikit-fem's DOF numbering (what Basis(mesh, element).nodal_dofs holds),
     # without the basis-function values a Basis would evaluate at every element
     dof = Dofs(mesh, ElementVector(ElementLineP1(), dim=3)).nodal_dofs
@@ -203,30 +206,49 @@ def compile_scene(scene: Scene) -> Model:
     fixed[dof[:, front_node].ravel()] = True
     free = np.nonzero(~fixed)[0]
     t_end = max(h[0, -1] for h in hists)
-    Jcol = c["J"][peel_strip]
+    peel_cols = _peel_columns(peel_strip)
+    Jcol = c["J"][peel_cols]
     J_start = np.array([j.value_and_slope(np.zeros(1))[0][0] if hasattr(j, "J")
                         else j for j in Jcol], dtype=float) if Jcol.dtype == object \
         else Jcol.astype(float)
     _check_scales(scene, c, peel_strip, J_start)
     last = first + k - 1
+    b_p = c["b"][peel_cols]
+    adhesion = Adhesion(Jcol, b_p)
+    if not adhesion.any_profile:
+        J_start = adhesion.J_const            # the same numbers: one array
+    # one element per strip: the strips' own E and A (shared, never written)
+    one = nel == ns
+    it = np.int32 if nel < 2**31 - 1 else np.int64
     model = Model(
         scene=scene, mesh=mesh, X=X, t=t, l0=l0,
-        E=c["E"][elem_strip], A=c["A"][elem_strip],
-        elem_strip=elem_strip, elem_segment=elem_segment,
-        peel_elem=last[peel_strip], peel_strip=peel_strip,
-        front_node=front_node, X_e=c["front"][:, peel_strip].copy(),
-        n_p=c["n_p"][:, peel_strip].copy(), b=c["b"][peel_strip].copy(),
-        J=J_start, adhesion=Adhesion(Jcol, c["b"][peel_strip]),
-        bonded=c["bonded"][peel_strip].copy(),
+        E=c["E"] if one else c["E"][elem_strip], A=c["A"] if one else c["A"][elem_strip],
+        elem_strip=elem_strip.astype(it), elem_segment=elem_segment.astype(it),
+        peel_elem=last[peel_strip].astype(it), peel_strip=peel_strip.astype(it),
+        front_node=front_node.astype(it), X_e=c["front"][:, peel_cols],
+        n_p=c["n_p"][:, peel_cols], b=adhesion.b,
+        J=J_start, adhesion=adhesion,
+        bonded=c["bonded"][peel_cols],
         dof=dof, presc_dofs=pd[order], presc_u=np.array(pu)[order],
         presc_hist=hists, presc_hist_id=np.array(ph_id)[order],
-        free_dofs=free, n_user_nodes=nu, t_end=float(t_end),
+        free_dofs=free.astype(np.int32 if free.size < 2**31 - 1 else np.int64),
+        n_user_nodes=nu, t_end=float(t_end),
         substrate_point=scene.substrate_point,
         substrate_normal=scene.substrate_normal,
-        strip_names=list(scene.strip_names), node_names=list(scene.node_names))
+        strip_names=scene.strip_names, node_names=scene.node_names)
     _check_mechanisms(model)
     return model
 
+
+
+def _peel_columns(peel_strip: np.ndarray):
+    """How the peeling strips' entries are taken from the scene's strip
+    columns: a slice when they are one run of strips (a builder adds them in
+    one call), so that the model shares the scene's arrays (they are never
+    written), else their indices (a copy)."""
+    if peel_strip.size and peel_strip[-1] - peel_strip[0] + 1 == peel_strip.size:
+        return slice(int(peel_strip[0]), int(peel_strip[-1]) + 1)
+    return peel_strip
 
 
 def _check_scales(scene, c, peel_strip, J_start):

@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import SolveError
 from .globalization import Damped, Energy, Natural, Residual, Stalled, line_search
-from .iterate import Settings, Stats, iterate, tolerance
+from .iterate import Summary, Settings, Stats, iterate, tolerance
 from .peel import blend, phi_consistent
 from .problem import Problem, State
 
@@ -113,11 +113,19 @@ def _start(problem, state, tau, stats, merit, x0=None):
     it = iterate(problem, state, x, stats)
     if x0 is None and state.velocity is not None and problem.pattern is not None:
         # (every junction prescribed: the predictor is the same configuration)
-        xp = state.x + state.velocity * (tau - state.tau)
+        # only what the merit compares is kept of the first (memory: one
+        # evaluation less held); it is evaluated again if it is the better
+        first = Summary.of(it, merit.name == "energy")
+        del it
+        xp = state.x.copy()
+        xp[problem.free_comp, problem.free_node] += state.velocity * (tau - state.tau)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
-        if itp.finite() and (not it.finite() or merit.better(it, itp)):
+        if itp.finite() and (not first.finite() or merit.better(first, itp)):
             it = itp
+        else:
+            del itp
+            it = iterate(problem, state, x.copy(), stats)    # (x is read-only now)
     if not it.finite():
         raise SolveError("non-finite state at the start of the increment", status="nan")
     return it
@@ -149,6 +157,8 @@ def newton(problem: Problem, state: State, tau: float, cfg: Settings, merit_name
     except SolveError as exc:
         exc.stats = stats
         raise
+    finally:
+        problem.linear.release()
 
 
 def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
@@ -174,6 +184,7 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
         cuts = stats.cuts
         try:
             it = line_search(problem, state, it, du, merit, cfg, stats)
+            problem.linear.release()        # (the tangent is not held past its search)
             if hasattr(merit, "after_step"):
                 merit.after_step(stats.cuts > cuts)
         except Stalled:
@@ -206,7 +217,7 @@ def minimize(problem: Problem, state: State, tau: float, cfg: Settings, x0=None)
     except SolveError as exc:
         if exc.status != "diverged" or not DAMPED_ITER:
             raise
-        first = exc
+        first = exc.kept()
     logger.debug("energy Newton failed (%s): Levenberg-Marquardt steps", first)
     try:
         s, ev, st = newton(problem, state, tau,
@@ -270,7 +281,7 @@ def solve_paper(problem: Problem, state: State, tau: float, cfg: Settings) -> tu
             start.record(True, out[2].iterations)
             return out
         except SolveError as exc:
-            first, stats = exc, exc.stats
+            first, stats = exc.kept(), exc.stats
         logger.debug("paper Newton from the predictor failed (%s): restarting from the "
                      "consistent solution", first)
     else:

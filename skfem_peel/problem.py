@@ -22,14 +22,14 @@ whose minimum over ``l_p`` at fixed junctions is the return map: the reduced
 potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
-from dataclasses import dataclass
+from dataclasses import InitVar, dataclass
 from typing import Any, Optional
 
 import numpy as np
 
 from .assembly import Pattern, Tangent
 from . import fast
-from .truss import (MemberState, frozen, internal_forces, member_state,
+from .truss import (Geometry, MemberState, frozen, internal_forces, member_state,
                     peel_tangent_correction)
 from .linsolve import LinearSolver
 from .peel import criterion, return_map
@@ -46,7 +46,7 @@ class State:
     l_p: np.ndarray          # (npeel,) peel lengths
     detached: np.ndarray     # (npeel,) strips that have come off completely
     slack: np.ndarray        # (nelems,) members shorter than stress-free
-    velocity: Optional[np.ndarray] = None  # dx/dt over the last increment (predictor)
+    velocity: Optional[np.ndarray] = None  # (nfree,) dx/dt of the free DOFs (predictor)
 
     def copy(self, **kw) -> "State":
         new = State(self.tau, self.x.copy(), self.l_p.copy(), self.detached.copy(),
@@ -61,16 +61,40 @@ class Evaluation:
     """Derived quantities of one configuration (forces, stretches, criterion).
 
     ``R`` is the internal force at every node: the energy gradient, equal to
-    the force a prescribed node needs and to the residual at a free one.
+    the force a prescribed node needs and to the residual at a free one.  An
+    evaluation keeps only its free part ``g`` (the residual, eq. 3); ``R`` is
+    assembled again from the member forces when it is asked for (booking an
+    increment, reactions), and then kept: a Newton iterate does not hold a
+    ``(3, nnodes)`` array it does not read.
     """
     l_p: np.ndarray          # (npeel,) peel lengths after the return map
     active: np.ndarray       # (npeel,) trial phi > 0 in this step
     moving: np.ndarray       # (npeel,) active and not pinned: eq. 26 applies
     ms: MemberState          # state of every element (read-only)
-    R: np.ndarray            # (3, nnodes) internal forces
+    forces: InitVar[Optional[np.ndarray]]   # (3, nnodes) internal forces (None: g set)
     problem: "Problem"
     detached: np.ndarray     # (npeel,) strips off the substrate
     contact_nodes: Optional[np.ndarray] = None   # free nodes resting on the substrate (contact)
+
+    def __post_init__(self, forces):
+        pb = self.problem
+        # residual at the free DOFs (forces: the (3, nnodes) array, or None
+        # when the compiled evaluation has set g itself)
+        self.g = None if forces is None else forces[pb.free_comp, pb.free_node]
+        self._R = None
+
+    @property
+    def R(self) -> np.ndarray:
+        """Internal forces ``(3, nnodes)`` (assembled on first use)."""
+        if self._R is None:
+            m = self.problem.model
+            ms = self.ms
+            if ms.lean:                     # from the positions: no (3, nelems) n
+                g = ms._geometry()
+                self._R = fast.internal_forces_x(ms.N, ms.l, g.x, g.t0, g.t1, m.nnodes)
+            else:
+                self._R = internal_forces(ms.N, ms.n, m.t, m.nnodes)
+        return self._R
 
     @property
     def slack(self) -> np.ndarray:
@@ -85,10 +109,10 @@ class Evaluation:
             pb, m = self.problem, self.problem.model
             pe = m.peel_elem
             frozen = self.detached | self.ms.slack[pe]
-            c = np.einsum('ij,ij->j', m.n_p, self.ms.n[:, pe])
-            Jb, _ = m.adhesion.Jb(pb.all_p, self.l_p)
+            c = np.einsum('ij,ij->j', m.n_p, self.ms.unit(pe))
+            Jb, _ = m.adhesion.Jb_all(self.l_p)
             with np.errstate(all="ignore"):
-                phi = pb.phi_fn(self.ms.lambda_e[pe], c, pb.EA_p, Jb)[0]
+                phi = pb.phi_fn(self.ms.stretch(pe), c, pb.EA_p, Jb)[0]
             self._phi = np.where(frozen, 0.0, phi)
         return self._phi
 
@@ -114,19 +138,25 @@ class Problem:
         self.phi_fn = criterion(formulation)
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
-        self.EA_p = self.EA[m.peel_elem]
-        self.l0_p = m.l0[m.peel_elem]
-        self.start_p = m.t[0, m.peel_elem]
-        self.all_p = np.arange(m.npeel)
+        # the peeling members' entries: views when they are one run of
+        # elements (one element per peeling strip, added together), else copies
+        pe = m.peel_elem
+        run = (slice(int(pe[0]), int(pe[-1]) + 1)
+               if pe.size and pe[-1] - pe[0] + 1 == pe.size and np.all(np.diff(pe) == 1)
+               else pe)
+        self.EA_p = self.EA[run]
+        self.l0_p = m.l0[run]
+        self.start_p = m.t[0, run]
         self.t0, self.t1 = np.ascontiguousarray(m.t[0]), np.ascontiguousarray(m.t[1])
-        self.peel_of = np.full(m.nelems, -1, dtype=np.int64)    # element -> peeling member
-        self.peel_of[m.peel_elem] = self.all_p
+        self.peel_of = np.full(m.nelems, -1, dtype=np.int32 if m.npeel < 2**31 - 1
+                               else np.int64)                 # element -> peeling member
+        self.peel_of[m.peel_elem] = np.arange(m.npeel)
         self.regularization = regularization
         # a force far below any physical one, the same for every member
         self.N_floor = regularization * float(np.min(self.EA))
         self.free = m.free_dofs
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
-        self.free_nodes = np.unique(self.free_node)
+        self.free_nodes = np.unique(self.free_node)           # (the int32 of free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.linear = LinearSolver(linear_solver)
         # (QDLDL needs only the lower triangle's indices; SuperLU the full CSR's)
@@ -134,12 +164,7 @@ class Problem:
                                 full=self.linear.backend == "superlu")
                         if self.free.size else None)
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
-        # axial stiffness sum_e EA/l0 at each free DOF (scale of shifts)
-        k_ax = self.EA / m.l0
-        d_node = (np.bincount(m.t[0], k_ax, minlength=m.nnodes)
-                  + np.bincount(m.t[1], k_ax, minlength=m.nnodes))
-        self.D = d_node[self.free_node]
-        self._k_ax = k_ax
+        self._D: Optional[np.ndarray] = None
         # "below the substrate" beyond the scene's geometric tolerance
         size = max(1.0, float(np.max(np.abs(m.X - m.substrate_point[:, None]))))
         self.geom_tol = getattr(m.scene, "tol", 1e-9) * size
@@ -161,10 +186,26 @@ class Problem:
         nodes = self.free_nodes
         fixed_part = np.abs(nrm[:, None] * (rd[:, nodes] < 0)).sum(axis=0)
         self.c_nodes = nodes[fixed_part < 1e-12]
-        self.c_dofs = rd[:, self.c_nodes]                     # (3, nc), -1: prescribed
-        self.c_kappa = 1e6 * np.bincount(np.concatenate((m.t[0], m.t[1])),
-                                         np.tile(self._k_ax, 2),
-                                         minlength=m.nnodes)[self.c_nodes]
+        self.c_dofs = rd[:, self.c_nodes].astype(np.int32 if self.free.size < 2**31 - 1
+                                                 else np.int64)   # (3, nc), -1: prescribed
+        self.c_kappa = 1e6 * self._axial_stiffness()[self.c_nodes]
+
+    def _axial_stiffness(self) -> np.ndarray:
+        """``sum_e EA / l0`` of the members at every node."""
+        m = self.model
+        k_ax = self.EA / m.l0
+        return (np.bincount(m.t[0], k_ax, minlength=m.nnodes)
+                + np.bincount(m.t[1], k_ax, minlength=m.nnodes))
+
+    @property
+    def D(self) -> np.ndarray:
+        """Axial stiffness ``sum_e EA / l0`` at each free DOF: the scale of
+        the shifts of a tangent that is not positive definite (made on
+        first use)."""
+        D = self._D
+        if D is None:
+            D = self._D = self._axial_stiffness()[self.free_node]
+        return D
 
     def with_criterion(self, phi_fn, formulation: str) -> "Problem":
         """The same problem (shared pattern and linear solver) with another
@@ -179,7 +220,7 @@ class Problem:
         """Whether :meth:`evaluate` runs as one compiled call (the ``fast``
         extra, a large model, a uniform substrate, a plain criterion)."""
         return (self.phi_fn is criterion(self.formulation) and not self.model.adhesion.any_profile
-                and fast.enabled(self.model.nelems))
+                and self.pattern is not None and fast.enabled(self.model.nelems))
 
     # -- one configuration --------------------------------------------------
     def evaluate(self, x: np.ndarray, l_p_n: np.ndarray, detached: np.ndarray,
@@ -195,14 +236,24 @@ class Problem:
         """
         m = self.model
         if self._fused:                                   # the same, compiled
-            l_p, active, moving, arrays, R = fast.evaluate(self, x, l_p_n, detached, l_p0)
-            ms = MemberState(*map(frozen, arrays))
-            return Evaluation(l_p, active, moving, ms, R, self, detached)
+            l_p, active, moving, arrays, g = fast.evaluate(self, x, l_p_n, detached, l_p0)
+            l, N, dN_dl, slack = map(frozen, arrays)
+            off = None
+            if detached.any():
+                off = np.zeros(m.nelems, bool)
+                off[m.peel_elem[detached]] = True
+            # the lean state reads the positions: they are not changed again
+            geometry = Geometry(frozen(x), self.t0, self.t1, m.l0, m.peel_elem,
+                                frozen(l_p), off)
+            ms = MemberState(l, None, None, None, N, dN_dl, slack, geometry)
+            ev = Evaluation(l_p, active, moving, ms, None, self, detached)
+            ev.g = g
+            return ev
         npeel = m.npeel
         l_p = l_p_n.copy()
         active = np.zeros(npeel, bool)
         moving = np.zeros(npeel, bool)
-        att = self.all_p if not detached.any() else np.nonzero(~detached)[0]
+        att = np.arange(npeel) if not detached.any() else np.nonzero(~detached)[0]
         if att.size:
             full = att.size == npeel
             sel = (lambda a: a) if full else (lambda a: a[..., att])
@@ -233,7 +284,7 @@ class Problem:
 
     def residual(self, ev: Evaluation) -> np.ndarray:
         """Out-of-balance force at the free DOFs (eq. 3)."""
-        return ev.R[self.free_comp, self.free_node]
+        return ev.g
 
     # -- unilateral contact with the substrate (substrate="contact") ----------
     def project(self, x: np.ndarray) -> None:
@@ -328,7 +379,7 @@ class Problem:
         the out-of-balance force at their free ends along them (a slack
         member's own force is zero, so ``R`` there is the rest's)."""
         m = self.model
-        n = ev.ms.n[:, members]
+        n = ev.ms.unit(members)
         full = self._fully_free
         Ns = np.where(full[m.t[0, members]],
                       np.einsum('ij,ij->j', ev.R[:, m.t[0, members]], n), 0.0)
@@ -421,7 +472,9 @@ class Problem:
 
 def _dof_comp_node(dof, dofs):
     """Component and node of each DOF in ``dofs`` (inverse of ``dof``)."""
-    lookup = np.empty((dof.size, 2), dtype=np.int64)
-    cc, nn = np.indices(dof.shape)
-    lookup[dof.ravel()] = np.column_stack((cc.ravel(), nn.ravel()))
-    return lookup[dofs, 0], lookup[dofs, 1]
+    it = np.int32 if dof.shape[1] < 2**31 - 1 else np.int64
+    comp = np.empty(dof.size, dtype=np.int8)
+    node = np.empty(dof.size, dtype=it)
+    comp[dof] = np.arange(3, dtype=np.int8)[:, None]
+    node[dof] = np.arange(dof.shape[1], dtype=it)[None, :]
+    return comp[dofs], node[dofs]

@@ -12,7 +12,6 @@ and so the global energy: the relaxation cannot spoil the global iteration's
 convergence, only save it iterations.
 """
 import numpy as np
-from scipy.sparse import coo_matrix
 
 from .truss import member_state, peel_tangent_correction, tangent_blocks
 from .peel import return_map
@@ -20,19 +19,41 @@ from .peel import return_map
 SIGMA = 1e-4
 
 
-def colouring(A, nodes, w):
-    """Independent-set colouring of ``nodes`` in the node graph ``A`` (no two
-    of one colour adjacent), Jones-Plassmann with the priorities ``w``: a
-    list of node arrays, one per colour."""
-    sub = A[nodes][:, nodes].tocsr()
-    wn = w[nodes]
+def priority(nodes: np.ndarray) -> np.ndarray:
+    """Pseudo-random priorities of node ids (the splitmix64 finalizer, a
+    bijection of the 64-bit integers: distinct for distinct ids, and nothing
+    is stored)."""
+    z = nodes.astype(np.uint64) + np.uint64(0x9E3779B97F4A7C15)
+    with np.errstate(over="ignore"):
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return z ^ (z >> np.uint64(31))
+
+
+def colouring(t, ptr, members, nodes):
+    """Independent-set colouring of ``nodes`` (sorted, no repeats) in the
+    graph of the members ``t`` (no two nodes of one colour share a member),
+    Jones-Plassmann with :func:`priority`: a list of node arrays, one per
+    colour.  ``ptr``, ``members``: the members of node ``i`` are
+    ``members[ptr[i]:ptr[i + 1]]``."""
+    cnt = ptr[nodes + 1] - ptr[nodes]
+    own = np.repeat(np.arange(nodes.size), cnt)
+    E = members[np.repeat(ptr[nodes], cnt) + np.arange(cnt.sum())
+                - np.repeat(np.cumsum(cnt) - cnt, cnt)]
+    other = t[0, E] + t[1, E] - nodes[own]            # the member's other end
+    k = np.minimum(np.searchsorted(nodes, other), nodes.size - 1)
+    inner = nodes[k] == other                          # an edge inside ``nodes``
+    own, nbr = own[inner], k[inner]
+    wn = priority(nodes)
     todo = np.ones(nodes.size, bool)
     out = []
     while todo.any():
-        wu = np.where(todo, wn, -1.0)
-        nb = sub.multiply(wu[None, :]).max(axis=1).toarray().ravel() if sub.nnz else \
-            np.full(nodes.size, -1.0)
+        wu = np.where(todo, wn, np.uint64(0))
+        nb = np.zeros(nodes.size, dtype=np.uint64)
+        np.maximum.at(nb, own, wu[nbr])
         pick = todo & (wu > nb)
+        if not pick.any():          # (only a node with priority 0 is left)
+            pick[np.nonzero(todo)[0][0]] = True
         out.append(nodes[pick])
         todo &= ~pick
     return out
@@ -44,19 +65,22 @@ class Relaxation:
     def __init__(self, problem):
         m = problem.model
         self.problem = problem
+        it = np.int32 if 2 * m.nelems < 2**31 - 1 else np.int64
         ends = np.concatenate((m.t[0], m.t[1]))
-        elem = np.tile(np.arange(m.nelems), 2)
-        order = np.argsort(ends, kind="stable")
-        self.ptr = np.concatenate(([0], np.cumsum(np.bincount(ends, minlength=m.nnodes))))
-        self.members = elem[order]                 # members of node i: ptr[i]:ptr[i+1]
-        self.peel_of = np.full(m.nelems, -1)
-        self.peel_of[m.peel_elem] = np.arange(m.npeel)
-        A = coo_matrix((np.ones(m.nelems), (m.t[0], m.t[1])), shape=(m.nnodes, m.nnodes))
-        self.graph = ((A + A.T) > 0).astype(float).tocsr()
-        self.priority = np.random.default_rng(0).random(m.nnodes)
+        order = np.argsort(ends, kind="stable").astype(it)
+        self.ptr = np.concatenate(([0], np.cumsum(np.bincount(ends, minlength=m.nnodes)))
+                                  ).astype(it)
+        del ends
+        order[order >= m.nelems] -= it(m.nelems)
+        self.members = order                       # members of node i: ptr[i]:ptr[i+1]
+        self.peel_of = problem.peel_of             # element -> peeling member, -1
         # free components of every node (fixed ones are not moved)
         self.free_mask = np.zeros((3, m.nnodes), bool)
         self.free_mask[problem.free_comp, problem.free_node] = True
+
+    def colouring(self, nodes: np.ndarray) -> list:
+        """:func:`colouring` of ``nodes`` in this problem's member graph."""
+        return colouring(self.problem.model.t, self.ptr, self.members, nodes)
 
     def _gather(self, S):
         """Members of the nodes ``S`` and the position of their owner in ``S``."""
@@ -137,7 +161,7 @@ class Relaxation:
         if nodes.size == 0:
             return 0
         cost = 0
-        for S in colouring(self.graph, nodes, self.priority):
+        for S in self.colouring(nodes):
             E, own = self._gather(S)
             fm = self.free_mask[:, S]                   # (3, |S|)
             for _ in range(iterations):

@@ -18,6 +18,7 @@ element as scikit-fem forms.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Optional
 
 import numpy as np
 
@@ -28,6 +29,43 @@ EYE = np.eye(3)[:, :, None]
 
 
 @dataclass(frozen=True, eq=False)
+class Geometry:
+    """What a lean :class:`MemberState` computes its unstored fields from:
+    the positions ``x`` (read-only once evaluated), the element ends ``t0``,
+    ``t1``, the reference lengths ``l0``, the peel lengths ``l_p`` of the
+    peeling members' elements ``peel_elem`` and the detached elements
+    ``off`` (or None)."""
+
+    x: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    l0: np.ndarray
+    peel_elem: np.ndarray
+    l_p: np.ndarray
+    off: Optional[np.ndarray] = None
+
+    def n(self, l: np.ndarray, members=None) -> np.ndarray:
+        """Unit vectors of all members (or of ``members``; ``l`` their lengths)."""
+        t0, t1 = (self.t0, self.t1) if members is None else (self.t0[members],
+                                                             self.t1[members])
+        d = np.take(self.x, t1, axis=1)
+        d -= np.take(self.x, t0, axis=1)
+        d /= l
+        return d
+
+    def l_star(self) -> np.ndarray:
+        ls = self.l0.copy()
+        ls[self.peel_elem] += self.l_p                     # eq. 11
+        return ls
+
+    def lambda_e(self, l: np.ndarray) -> np.ndarray:
+        lam = l / self.l_star()                            # eq. 10
+        if self.off is not None:
+            lam[self.off] = 1.0                            # detached: unstressed
+        return lam
+
+
+@dataclass(frozen=True, eq=False)
 class MemberState:
     """State of every member at one configuration (arrays over members).
 
@@ -35,20 +73,76 @@ class MemberState:
     into one.  ``slack`` members (``lambda_e < 1``) and ``off`` members
     (detached strips) carry nothing: ``N = dN_dl = 0``; an off member is
     unstressed (``lambda_e = 1``).
+
+    A *lean* state (``geometry`` given; the compiled evaluation makes them)
+    stores only ``l``, ``N``, ``dN_dl`` and ``slack`` and computes ``n``,
+    ``l_star`` and ``lambda_e`` from the positions whenever they are read
+    (not kept: 40 bytes per member less in every iterate held).
     """
 
-    l: np.ndarray           # current length
-    n: np.ndarray           # (3, nelems) unit vector start -> end
-    l_star: np.ndarray      # l* = l0 + l_p (eq. 11)
-    lambda_e: np.ndarray    # elastic stretch l / l* (eq. 10)
-    N: np.ndarray           # axial force A tau / lambda_e (eq. 2, 12-13)
-    dN_dl: np.ndarray       # dN/dl at fixed l*
-    slack: np.ndarray       # bool: shorter than stress-free, carries nothing
+    l: np.ndarray                       # current length
+    _n: Optional[np.ndarray]            # (3, nelems) unit vector start -> end
+    _l_star: Optional[np.ndarray]       # l* = l0 + l_p (eq. 11)
+    _lambda_e: Optional[np.ndarray]     # elastic stretch l / l* (eq. 10)
+    N: np.ndarray                       # axial force A tau / lambda_e (eq. 2, 12-13)
+    dN_dl: np.ndarray                   # dN/dl at fixed l*
+    slack: np.ndarray                   # bool: shorter than stress-free, carries nothing
+    geometry: Optional[Geometry] = None
+
+    def _geometry(self) -> Geometry:
+        assert self.geometry is not None, "a member state without its fields or geometry"
+        return self.geometry
+
+    @property
+    def n(self) -> np.ndarray:
+        """(3, nelems) unit vectors from start to end."""
+        return self._n if self._n is not None else frozen(self._geometry().n(self.l))
+
+    @property
+    def l_star(self) -> np.ndarray:
+        """Stress-free lengths ``l* = l0 + l_p`` (eq. 11)."""
+        return self._l_star if self._l_star is not None else frozen(self._geometry().l_star())
+
+    @property
+    def lambda_e(self) -> np.ndarray:
+        """Elastic stretches ``l / l*`` (eq. 10; 1 for detached members)."""
+        return (self._lambda_e if self._lambda_e is not None
+                else frozen(self._geometry().lambda_e(self.l)))
+
+    def unit(self, members) -> np.ndarray:
+        """``n[:, members]`` (of a lean state without computing every member's)."""
+        if self._n is not None:
+            return self._n[:, members]
+        return self._geometry().n(self.l[members], members)
+
+    def stretch(self, members) -> np.ndarray:
+        """``lambda_e[members]`` (of a lean state at the peeling members
+        without computing every member's)."""
+        g = self.geometry
+        if self._lambda_e is not None or g is None or members is not g.peel_elem:
+            return self.lambda_e[members]
+        lam = self.l[members] / (g.l0[members] + g.l_p)    # eqs. 10-11
+        if g.off is not None:
+            lam[g.off[members]] = 1.0
+        return lam
+
+    @property
+    def lean(self) -> bool:
+        """Whether ``n``, ``l_star``, ``lambda_e`` are computed when read."""
+        return self._n is None
 
     def energy(self, EA: np.ndarray) -> np.ndarray:
         """Stored energy ``1/2 EA l* (ln lambda_e)^2`` of every member (0 when
         slack or off): the C1 tension-only energy whose gradient is ``N``."""
-        W = 0.5 * EA * self.l_star * np.log(self.lambda_e) ** 2
+        if self.lean:                       # l* once
+            g = self._geometry()
+            l_star = g.l_star()
+            lam = self.l / l_star
+            if g.off is not None:
+                lam[g.off] = 1.0
+        else:
+            l_star, lam = self.l_star, self.lambda_e
+        W = 0.5 * EA * l_star * np.log(lam) ** 2
         W[self.slack] = 0.0
         return W
 
@@ -83,8 +177,8 @@ def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
     (2.0, 1.039721)
     """
     if fast.enabled(t.shape[1]):                           # the same, compiled
-        return MemberState(*map(frozen, fast.member_state_arrays(x, t, l0, EA,
-                                                                   l_p_elem, off)))
+        a = [frozen(v) for v in fast.member_state_arrays(x, t, l0, EA, l_p_elem, off)]
+        return MemberState(a[0], a[1], a[2], a[3], a[4], a[5], a[6])
     # np.take keeps the (3, nelems) result C-contiguous (x[:, idx] would be
     # laid out transposed and make every later (3, 3, nelems) array strided)
     d = np.take(x, t[1], axis=1) - np.take(x, t[0], axis=1)
@@ -104,7 +198,8 @@ def member_state(x: np.ndarray, t: np.ndarray, l0: np.ndarray, EA: np.ndarray,
         slack_or_off = slack
     N[slack_or_off] = 0.0
     dN_dl[slack_or_off] = 0.0
-    return MemberState(*map(frozen, (l, n, l_star, lam_e, N, dN_dl, slack)))
+    a = [frozen(v) for v in (l, n, l_star, lam_e, N, dN_dl, slack)]
+    return MemberState(a[0], a[1], a[2], a[3], a[4], a[5], a[6])
 
 
 def internal_forces(N: np.ndarray, n: np.ndarray, t: np.ndarray, nnodes: int) -> np.ndarray:

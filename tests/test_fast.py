@@ -159,10 +159,22 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     np.testing.assert_array_equal(b.moving, a.moving)
     np.testing.assert_allclose(b.l_p, a.l_p, rtol=1e-11, atol=1e-12)
     np.testing.assert_allclose(xb, xa, rtol=1e-12, atol=1e-12)       # fronts moved alike
-    for name in ("l", "l_star", "lambda_e", "N", "dN_dl"):
+    # the compiled state is lean (n, l*, lambda_e computed from the positions)
+    assert b.ms.lean and not a.ms.lean
+    for name in ("l", "n", "l_star", "lambda_e", "N", "dN_dl"):
         np.testing.assert_allclose(getattr(b.ms, name), getattr(a.ms, name), rtol=1e-10,
                                    atol=1e-13, err_msg=name)
     np.testing.assert_array_equal(b.ms.slack, a.ms.slack)
+    np.testing.assert_allclose(b.ms.energy(pb.EA), a.ms.energy(pb.EA), rtol=1e-9,
+                               atol=1e-13 * np.abs(a.ms.energy(pb.EA)).max())
+    pe = m.peel_elem
+    np.testing.assert_allclose(b.ms.unit(pe), a.ms.n[:, pe], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(b.ms.stretch(pe), a.ms.lambda_e[pe], rtol=1e-12)
+    np.testing.assert_allclose(b.phi, a.phi, rtol=1e-9, atol=1e-12)
+    # its tangent (unit vectors from the positions) is the NumPy one
+    Ta = pb.tangent(xa, a).full.toarray()
+    Tb = pb.tangent(xb, b).full.toarray()
+    np.testing.assert_allclose(Tb, Ta, rtol=1e-9, atol=1e-12 * np.abs(Ta).max())
     np.testing.assert_allclose(b.R, a.R, rtol=1e-9, atol=1e-12 * np.abs(a.R).max())
 
 

@@ -133,6 +133,47 @@ def test_tangent_layouts_agree(formulation):
         np.testing.assert_allclose(K @ du, b, rtol=0, atol=1e-9 * np.linalg.norm(b))
 
 
+def test_released_tangent_is_the_same_matrix():
+    """A tangent that has dropped its sources for the factorization (only the
+    upper triangle of its symmetric part kept, and the antisymmetric blocks
+    of a non-symmetric one) gives the same products, diagonal, shifts, full
+    matrix and solves."""
+    pb, T, ev = _peeling_tangent(staple_pin(contrast=10.0, bc="II", orientation="random",
+                                            seed=1)[0], 50, 30, "consistent")
+    assert T.symmetric and ev.moving.any()
+    K = T.full.toarray()
+    v = np.random.default_rng(2).standard_normal(T.shape[0])
+    shift = np.linspace(1.0, 2.0, K.shape[0])
+    T2 = type(T)(T.pattern, T.src.copy(), True)
+    T2.release_sources()
+    assert T2.src is None and T2._full is None
+    np.testing.assert_allclose(T2 @ v, K @ v, rtol=1e-12, atol=1e-14)
+    np.testing.assert_array_equal(T2.diagonal(), np.diag(K))
+    np.testing.assert_allclose(T2.shifted(shift).full.toarray(), K + np.diag(shift),
+                               atol=1e-14)
+    np.testing.assert_allclose(T2.full.toarray(), K, atol=1e-14)
+    b = K @ v
+    du = LinearSolver("qdldl").solve(T2, b)
+    np.testing.assert_allclose(K @ du, b, rtol=0, atol=1e-9 * np.linalg.norm(b))
+    # the paper's tangent (moving fronts, not symmetric): split into the
+    # symmetric triangle and the antisymmetric blocks, the same matrix
+    _, P, _ = _peeling_tangent(staple_pin(contrast=10.0, bc="II", orientation="random",
+                                          seed=1)[0], 50, 30, "paper")
+    assert not P.symmetric
+    K = P.full.toarray()
+    assert np.abs(K - K.T).max() > 1e-12
+    P2 = type(P)(P.pattern, P.src.copy(), False)
+    P2.release_sources()
+    assert P2.src is None and len(P2._asym[0])
+    np.testing.assert_allclose(P2 @ v, K @ v, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(P2.full.toarray(), K, atol=1e-14)
+    np.testing.assert_allclose(P2.shifted(shift).full.toarray(), K + np.diag(shift),
+                               atol=1e-14)
+    b = K @ v
+    du = LinearSolver("qdldl").solve(P2, b)
+    np.testing.assert_allclose(K @ du, b, rtol=0, atol=1e-9 * np.linalg.norm(b))
+
+
 def test_parallel_strips_sum_into_one_slot():
     """Two strips between the same nodes share CSR slots (the summing gather):
     the assembled tangent equals the dense sum of the element matrices."""
@@ -164,3 +205,29 @@ def test_parallel_strips_sum_into_one_slot():
     f = pb.free
     np.testing.assert_allclose(T.full.toarray(), dense[np.ix_(f, f)], atol=1e-13)
     np.testing.assert_allclose(T.upper.toarray(), np.triu(dense[np.ix_(f, f)]), atol=1e-13)
+
+
+def test_evaluation_forces_on_demand_and_kept_errors():
+    """An evaluation holds only the residual at the free DOFs; its nodal
+    forces ``R``, assembled when asked for, are the energy gradient (their
+    free part is that residual, and they balance: sum R = 0 for a free
+    body's internal forces).  A kept SolveError holds no frames."""
+    from skfem_peel.errors import SolveError
+    from skfem_peel.solver import Problem
+    from skfem_peel.truss import internal_forces
+    m = staple_pin(contrast=10.0, bc="II")[0].compile()
+    pb = Problem(m, "paper", "slack")
+    x = m.X.copy()
+    x[2] *= 1.01
+    ev = pb.evaluate(x, np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    assert ev._R is None
+    R = ev.R
+    np.testing.assert_array_equal(R, internal_forces(ev.ms.N, ev.ms.n, m.t, m.nnodes))
+    np.testing.assert_allclose(ev.g, R[pb.free_comp, pb.free_node], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(R.sum(axis=1), 0.0, atol=1e-9 * np.abs(R).max())
+    assert ev.R is R                                     # assembled once
+    try:
+        raise SolveError("x", status="diverged")
+    except SolveError as exc:
+        kept = exc.kept()
+    assert kept.__traceback__ is None and kept.status == "diverged"

@@ -50,7 +50,7 @@ def test_colouring_is_an_independent_set_cover():
     m = scene.compile()
     rel = Relaxation(Problem(m))
     nodes = rel.problem.free_nodes
-    classes = colouring(rel.graph, nodes, rel.priority)
+    classes = rel.colouring(nodes)
     assert np.array_equal(np.sort(np.concatenate(classes)), np.sort(nodes))
     for c in classes:
         inside = np.zeros(m.nnodes, bool)
