@@ -77,51 +77,20 @@ def internal_forces_x(N, l, x, t0, t1, R):  # pragma: no cover - compiled
             R[c, a] -= f
 
 
-@_jit
-def tangent_sources(N, dN_dl, l, n, N_floor, t0, t1, fpos, internal, nfn,
-                     src):  # pragma: no cover - compiled
-    # diagonal blocks: sum of k over the elements at each free node;
-    # then -k of the elements between two free nodes
-    src[:9 * nfn] = 0.0
-    k = np.empty(9)
-    for e in range(t0.size):
-        fa, fb = fpos[t0[e]], fpos[t1[e]]
-        if fa < 0 and fb < 0:
-            continue
-        floor = N_floor / l[e]
-        geo = max(N[e] / l[e], floor)
-        ax = max(dN_dl[e], floor)
-        for i in range(3):
-            for j in range(3):
-                k[3 * i + j] = (ax - geo) * n[i, e] * n[j, e]
-        k[0] += geo
-        k[4] += geo
-        k[8] += geo
-        if fa >= 0:
-            for q in range(9):
-                src[9 * fa + q] += k[q]
-        if fb >= 0:
-            for q in range(9):
-                src[9 * fb + q] += k[q]
-    off = 9 * nfn
-    for p in range(internal.size):
-        e = internal[p]
-        floor = N_floor / l[e]
-        geo = max(N[e] / l[e], floor)
-        ax = max(dN_dl[e], floor)
-        for i in range(3):
-            for j in range(3):
-                v = (ax - geo) * n[i, e] * n[j, e]
-                if i == j:
-                    v += geo
-                src[off + 9 * p + 3 * i + j] = -v
+@_inline
+def _unit(nv, e, a, b, l_e, n, x, lean):  # pragma: no cover - compiled
+    """The unit vector of member ``e`` into ``nv``: stored (``n``) or, for a
+    lean member state, from the positions ``x`` of its ends ``a``, ``b``."""
+    for i in range(3):
+        nv[i] = (x[i, b] - x[i, a]) / l_e if lean else n[i, e]
 
 
 @_jit
-def tangent_sources_x(N, dN_dl, l, x, N_floor, t0, t1, fpos, internal, nfn,
-                      src):  # pragma: no cover - compiled
-    """:func:`tangent_sources` of a lean member state: the unit vectors are
-    computed from the positions ``x`` (``n = (x_b - x_a) / l``)."""
+def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, internal, nfn,
+                    src):  # pragma: no cover - compiled
+    """The sources of the tangent (diagonal blocks: the sum of ``k`` over the
+    elements at each free node; then ``-k`` of the elements between two free
+    nodes) from the member state; ``lean``: the unit vectors from ``x``."""
     src[:9 * nfn] = 0.0
     k = np.empty(9)
     nv = np.empty(3)
@@ -130,8 +99,7 @@ def tangent_sources_x(N, dN_dl, l, x, N_floor, t0, t1, fpos, internal, nfn,
         fa, fb = fpos[a], fpos[b]
         if fa < 0 and fb < 0:
             continue
-        for i in range(3):
-            nv[i] = (x[i, b] - x[i, a]) / l[e]
+        _unit(nv, e, a, b, l[e], n, x, lean)
         floor = N_floor / l[e]
         geo = max(N[e] / l[e], floor)
         ax = max(dN_dl[e], floor)
@@ -150,9 +118,7 @@ def tangent_sources_x(N, dN_dl, l, x, N_floor, t0, t1, fpos, internal, nfn,
     off = 9 * nfn
     for p in range(internal.size):
         e = internal[p]
-        a, b = t0[e], t1[e]
-        for i in range(3):
-            nv[i] = (x[i, b] - x[i, a]) / l[e]
+        _unit(nv, e, t0[e], t1[e], l[e], n, x, lean)
         floor = N_floor / l[e]
         geo = max(N[e] / l[e], floor)
         ax = max(dN_dl[e], floor)

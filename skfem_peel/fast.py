@@ -102,14 +102,14 @@ def tangent_sources(ms, N_floor, pattern, src):
     (diagonal blocks, then the off-diagonal ones) from the member state, in
     one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
     never stored."""
+    none = np.empty((3, 0))
     if ms.lean:                          # unit vectors from the positions
-        _kernels().tangent_sources_x(ms.N, ms.dN_dl, ms.l, ms.geometry.x, float(N_floor),
-                                     pattern.t0, pattern.t1, pattern.fpos,
-                                     pattern.internal, pattern.nfn, src)
-        return
-    _kernels().tangent_sources(ms.N, ms.dN_dl, ms.l, np.ascontiguousarray(ms.n),
-                               float(N_floor), pattern.t0, pattern.t1, pattern.fpos,
-                               pattern.internal, pattern.nfn, src)
+        n, x = none, ms.geometry.x
+    else:
+        n, x = np.ascontiguousarray(ms.n), none
+    _kernels().tangent_sources(ms.N, ms.dN_dl, ms.l, n, x, ms.lean, float(N_floor),
+                               pattern.t0, pattern.t1, pattern.fpos, pattern.internal,
+                               pattern.nfn, src)
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol, maxiter):
