@@ -22,7 +22,10 @@ from contextlib import contextmanager  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+#: The checkout whose ``skfem_peel`` is measured: this one, or the one
+#: ``SKFEM_PEEL_CODE`` names (memory_study.py runs an earlier version with
+#: these scripts).
+ROOT = Path(os.environ.get("SKFEM_PEEL_CODE") or HERE.parent).resolve()
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 if str(HERE) not in sys.path:

@@ -131,12 +131,12 @@ def section(res):
         d = mem[-1]
         base = d["problem"]["current"] * 2**20 / d["members"]
         work = (d["solve"]["peak"] - d["problem"]["current"]) * 2**20 / d["members"]
-        L += ["", "The issue's memory target (store='history' at 10^6 members in <= 1 GB, "
-              "about 1 kB per member) is missed: scene, model and problem hold "
-              f"{base:.0f} B per member, the solve's working set (member states of the "
-              "iterate and its line-search trial or relaxed iterate, tangent sources, the "
-              "CSC upper triangle, QDLDL's factor and the copy `factors()` returns to "
-              f"check the pivots, GMRES's basis) adds {work:.0f} B."]
+        L += ["", f"In that run scene, model and problem held {base:.0f} B per member and "
+              f"the solve's working set added {work:.0f} B (the iterate and its line-search "
+              "trial, the tangent, QDLDL's solver object and the copy `factors()` returns to "
+              "check the pivots, GMRES's basis).  The issue's memory target (store='history' "
+              "at 10^6 members in <= 1 GB) is measured in section 6, side by side with the "
+              "code before it (`benchmarks/memory_study.py`)."]
         parts = d.get("parts_mb")
         if parts:
             L += ["", "The arrays of that run by part (MB; `parts_mb` of memory.py): " + ", ".join(

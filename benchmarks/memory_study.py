@@ -14,7 +14,7 @@ Every measurement is its own process (its own peak resident set):
   with ``MALLOC_MMAP_THRESHOLD_=131072`` (every array of 128 kB or more is
   mapped on its own and returned to the system when freed, so the resident
   set follows what is alive); the earlier version runs this ``memory.py``
-  with ``PYTHONPATH=DIR``;
+  with ``SKFEM_PEEL_CODE=DIR`` (``common`` then imports its package);
 * time: each version's own ``scaling.py`` in the onset window at 1.4 M members
   and the peeling window at 350 k members (section 2's protocol, QDLDL,
   default malloc), and this version's onset run again with the mmap threshold
@@ -58,7 +58,9 @@ def run(baseline: Path):
         for malloc, env in (("default", {}), ("mmap threshold", MMAP)):
             for code, path in codes.items():
                 d = common.run_json([str(HERE / "memory.py")] + args, timeout=3600,
-                                    env=dict(env, PYTHONPATH=str(path)))
+                                    env=dict(env, SKFEM_PEEL_CODE=str(path)))
+                assert d["machine"]["skfem_peel_commit"].split()[0] == \
+                    out["commits"][code], (d["machine"], code)
                 out["memory"].append(dict(d, tree=tree, malloc=malloc, code=code))
                 print(f"memory {tree} {malloc} {code}: peak {d['solve']['peak']:.0f} MB",
                       file=sys.stderr)

@@ -5,6 +5,7 @@ The tables are made here; the text around them is RESULTS.template.md, whose
 after ``<!-- section: KEY ... -->`` is kept when the results have one of those
 studies (``run.py --only``).  Earlier runs and what they found: CHANGELOG.md.
 """
+import json
 import math
 import os
 import re
@@ -95,6 +96,24 @@ def workprec(wp):
                                 for t in (1e-1, 1e-2, 1e-3, 1e-4)))
 
 
+def memory_goal(path=HERE / "memory_results.json"):
+    """The memory goal's row from memory_study.py's run (section 6), if any."""
+    try:
+        mem = json.loads(Path(path).read_text())["memory"]
+    except (OSError, KeyError, ValueError):
+        return []
+    now = [d for d in mem if d["code"] == "current" and d["tree"] == "1.07M"]
+    if not now:
+        return []
+    text = "; ".join(f"{d['solve']['peak']:.0f} MB ({d['malloc']} malloc)" for d in now)
+    best = min(d["solve"]["peak"] for d in now)
+    ok = [d["malloc"] for d in now if d["solve"]["peak"] <= 1000]
+    return [("a solve with store='history' at 10^6 members in <= 1 GB peak RSS "
+             "(section 6)", f"N = {g(now[0]['members'])}: {text}",
+             "met with " + " and ".join(ok) + " malloc" if ok
+             else f"missed by {best / 1000 - 1:.0%}")]
+
+
 def windows(sc, path):
     """The goals and the observations of the scaling windows, at each one's largest size."""
     goals, fits, split, phase, calls, ratios, best = [], [], [], [], [], [], None
@@ -134,6 +153,7 @@ def windows(sc, path):
                 ns(m["times"][f] / m["calls"][f], r["members"]) if m["calls"].get(f) else "–"
                 for f in CALLS], g(m["setup"]), g(r["t_build"] + r["t_compile"]),
                 f"{r['rss_peak_mb']:.0f}"))
+    goals += memory_goal()
     n = [r["median_run"]["iterations"] for r in path]
     est = dict(est="–", est_per_it="–", est_N="–", est_its="–", est_path_N="–", est_verdict="–")
     if best and path:            # time per iteration at the largest size x the path's iterations
@@ -264,7 +284,8 @@ def write(res, outdir, dpi=90):
     figs = plots.draw(res, outdir / "figures", dpi)
     md, path = markdown(res, figs, outdir), outdir / "RESULTS.md"
     old = path.read_text() if path.exists() else ""
-    for begin, end in ((BEGIN, END), ("<!-- kernels:begin -->", "<!-- kernels:end -->")):
+    for begin, end in ((BEGIN, END), ("<!-- kernels:begin -->", "<!-- kernels:end -->"),
+                       ("<!-- memory:begin -->", "<!-- memory:end -->")):
         if begin in old and end in old:
             md = md.rstrip() + "\n\n" + old[old.index(begin):old.index(end) + len(end)] + "\n"
     path.write_text(md)

@@ -120,6 +120,10 @@ class Pattern:
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
         del cc, nn
         self.diag_src = (9 * fpos[dof_node].astype(it) + 4 * dof_comp).astype(it)
+        # slot of every free DOF in a (3, nfn) array of the free nodes (the
+        # compiled evaluation's forces): the residual is one take
+        fs = _index(3 * nfn + 1)
+        self.free_slots = (dof_comp.astype(fs) * nfn + fpos[dof_node].astype(fs))
 
     @property
     def incidence(self):

@@ -139,8 +139,9 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     ms = (np.empty(ne), np.empty(ne), np.empty(ne), np.empty(ne, dtype=bool))
     # internal forces at the free nodes only (fpos: -1 elsewhere): what the
     # residual needs, without a (3, nnodes) array
-    fpos = problem.pattern.fpos
-    R = np.empty((3, problem.pattern.nfn))
+    pattern = problem.pattern
+    fpos = pattern.fpos
+    R = np.empty((3, pattern.nfn))
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
                         problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
@@ -150,5 +151,5 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
                         np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
                         l_p0 is not None, float(rtol), int(maxiter),
                         fpos, l_p, active, moving, *ms, R)
-    g = R[problem.free_comp, fpos[problem.free_node]]         # eq. 3 at the free DOFs
+    g = np.take(R, pattern.free_slots)                        # eq. 3 at the free DOFs
     return l_p, active, moving, ms, g

@@ -107,7 +107,7 @@ class Evaluation:
         strips), computed on first use: Newton never needs it."""
         if getattr(self, "_phi", None) is None:
             pb, m = self.problem, self.problem.model
-            pe = m.peel_elem
+            pe = pb.peel_run                     # (m.peel_elem, as a slice if one run)
             frozen = self.detached | self.ms.slack[pe]
             c = np.einsum('ij,ij->j', m.n_p, self.ms.unit(pe))
             Jb, _ = m.adhesion.Jb_all(self.l_p)
@@ -144,6 +144,7 @@ class Problem:
         run = (slice(int(pe[0]), int(pe[-1]) + 1)
                if pe.size and pe[-1] - pe[0] + 1 == pe.size and np.all(np.diff(pe) == 1)
                else pe)
+        self.peel_run = run          # m.peel_elem, or the same as a slice
         self.EA_p = self.EA[run]
         self.l0_p = m.l0[run]
         self.start_p = m.t[0, run]
@@ -243,7 +244,7 @@ class Problem:
                 off = np.zeros(m.nelems, bool)
                 off[m.peel_elem[detached]] = True
             # the lean state reads the positions: they are not changed again
-            geometry = Geometry(frozen(x), self.t0, self.t1, m.l0, m.peel_elem,
+            geometry = Geometry(frozen(x), self.t0, self.t1, m.l0, self.peel_run,
                                 frozen(l_p), off)
             ms = MemberState(l, None, None, None, N, dN_dl, slack, geometry)
             ev = Evaluation(l_p, active, moving, ms, None, self, detached)

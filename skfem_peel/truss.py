@@ -18,7 +18,7 @@ element as scikit-fem forms.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -40,7 +40,7 @@ class Geometry:
     t0: np.ndarray
     t1: np.ndarray
     l0: np.ndarray
-    peel_elem: np.ndarray
+    peel_elem: Union[np.ndarray, slice]   # the peeling members' elements (a slice: one run)
     l_p: np.ndarray
     off: Optional[np.ndarray] = None
 
