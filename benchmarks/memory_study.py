@@ -17,7 +17,8 @@ Every measurement is its own process (its own peak resident set):
   with ``SKFEM_PEEL_CODE=DIR`` (``common`` then imports its package);
 * time: each version's own ``scaling.py`` in the onset window at 1.4 M members
   and the peeling window at 350 k members (section 2's protocol, QDLDL,
-  default malloc), and this version's onset run again with the mmap threshold
+  default malloc; the median of 3 repeats in the peeling window), and this
+  version's onset run again with the mmap threshold
   (what that setting costs).
 
 The section of RESULTS.md between ``<!-- memory:begin -->`` and
@@ -64,8 +65,9 @@ def run(baseline: Path):
                 out["memory"].append(dict(d, tree=tree, malloc=malloc, code=code))
                 print(f"memory {tree} {malloc} {code}: peak {d['solve']['peak']:.0f} MB",
                       file=sys.stderr)
-    protocols = (("onset", 9, 3), ("peeling", 8, 6))
-    for window, levels, incs in protocols:
+    # (window, levels, increments, repeats)
+    protocols = (("onset", 9, 3, 1), ("peeling", 8, 6, 3))
+    for window, levels, incs, reps in protocols:
         runs = [(code, "default", {}) for code in codes]
         if window == "onset":
             runs.append(("current", "mmap threshold", MMAP))
@@ -73,7 +75,7 @@ def run(baseline: Path):
             path = codes[code]
             d = common.run_json([str(path / "benchmarks" / "scaling.py"), "--levels", levels,
                                  "--backend", "qdldl", "--increments", incs, "--du", 0.1,
-                                 "--repeats", 1],
+                                 "--repeats", reps],
                                 timeout=3600, env=dict(env, PYTHONPATH=str(path)))
             r = d["median_run"]
             out["time"].append(dict(window=window, code=code, malloc=malloc,
@@ -145,7 +147,8 @@ def section(res):
     t = res.get("time", [])
     if t:
         L += ["", "Time per Newton iteration in the same run (section 2's protocol, "
-              "QDLDL, numba kernels, one repeat; ns per member per iteration):", "",
+              "QDLDL, numba kernels; onset one repeat, peeling the median of three; "
+              "ns per member per iteration):", "",
               "| window | members | code | malloc | its | factorizations | ns/member/it | "
               "kernel | assembly | linear | other | peak RSS [MB] |",
               "|---|---|---|---|---|---|---|---|---|---|---|---|"]

@@ -6,10 +6,12 @@ Backends (``solve(..., linear_solver=...)``):
   handles non-symmetric and indefinite tangents.
 * ``"qdldl"`` — the QDLDL LDL^T factorization (pip package ``qdldl``, the
   ``fast`` extra), which keeps its symbolic analysis across Newton iterations
-  and is several times faster on trees.  LDL^T without pivoting is only trusted
-  when every pivot of ``D`` is positive (a positive definite tangent); a
-  tangent that is not (slack or peeling members near a limit point, a
-  mechanism) falls back to SuperLU and is counted.  The paper's formulation
+  and is several times faster on trees.  LDL^T without pivoting can be
+  inaccurate on an indefinite matrix: :meth:`LinearSolver.solve_spd` (the
+  consistent formulation, which needs to know) reports whether every pivot is
+  positive; :meth:`LinearSolver.solve` trusts an answer whose residual is at
+  round-off, and one that is not (an unstable factorization near a limit
+  point or a mechanism, a zero pivot) falls back to SuperLU and is counted.  The paper's formulation
   gives a slightly non-symmetric tangent at moving fronts (eq. 26): QDLDL then
   factors its symmetric part and GMRES, preconditioned with it, solves the
   true system; an inaccurate answer falls back to SuperLU too.
@@ -121,9 +123,11 @@ class LinearSolver:
         du = self._last(rhs)
         return du if np.all(np.isfinite(du)) else None
 
-    def _factor(self, T):
+    def _factor(self, T, pivots=True):
         """QDLDL factorization of the upper triangle of ``T``; True when every
-        pivot is positive (a positive definite matrix)."""
+        pivot is positive (a positive definite matrix), or with ``pivots=False``
+        when the factorization went through (the caller checks the answer:
+        the pivots are then not copied out, ``factors()`` copies all of L)."""
         import qdldl
 
         U = T.upper                     # upper triangle of the symmetric part, CSC
@@ -139,16 +143,20 @@ class LinearSolver:
                 self._key = key
             else:
                 self._qd.update(U, upper=True)
+            if not pivots:
+                return True
             D = self._qd.factors()[1]
-        except Exception:               # structurally singular, ...
+        except Exception:               # structurally singular, a zero pivot, ...
             self._qd = None
             return False
         return bool(np.all(np.isfinite(D)) and np.all(D > 0))
 
     def _qdldl(self, T, rhs, rtol):
+        # (LDL^T without pivoting of an indefinite matrix can be inaccurate: the
+        # residual of the answer decides, below, not the signs of the pivots)
         self.factorizations += 1
-        if not self._factor(T):
-            return None                 # not positive definite: no LDL^T without pivoting
+        if not self._factor(T, pivots=False):
+            return None                 # a zero pivot or a structurally singular matrix
         if T.symmetric:
             du = self._qd.solve(rhs)
             self._last = self._qd.solve

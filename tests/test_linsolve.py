@@ -36,13 +36,24 @@ def test_qdldl_refactors_symbolically_for_a_new_pattern():
     assert ls.fallbacks == 0
 
 
-def test_indefinite_tangent_falls_back_to_superlu():
+def test_indefinite_tangent_is_solved_or_falls_back_to_superlu():
+    """An indefinite tangent: QDLDL's answer is used when its residual is at
+    round-off (no pivots copied out), SuperLU's when the factorization fails
+    (a zero pivot); solve_spd reports it is not positive definite."""
     K, b = _spd()
     K = (K - sps.eye(K.shape[0]) * 6.0).tocsr()       # symmetric, indefinite
     ls = LinearSolver("qdldl")
     x = ls.solve(K, b, symmetric=True)
-    assert ls.fallbacks == 1
     np.testing.assert_allclose(x, spsolve(K.tocsc(), b), rtol=1e-10, atol=1e-12)
+    assert ls.fallbacks == 0
+    du, pd = ls.solve_spd(K, b)
+    assert du is None and pd is False
+    # a zero pivot (no symmetric permutation avoids it): SuperLU
+    Z = sps.block_diag((sps.csr_matrix([[0.0, 1.0], [1.0, 0.0]]), sps.eye(3))).tocsr()
+    z = np.arange(1.0, 6.0)
+    y = ls.solve(Z, z, symmetric=True)
+    assert ls.fallbacks == 1
+    np.testing.assert_allclose(Z @ y, z, rtol=1e-12)
 
 
 def test_nonsymmetric_tangent_uses_gmres_on_the_true_system(monkeypatch):
