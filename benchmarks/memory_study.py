@@ -8,9 +8,9 @@ against an earlier version side by side in one run (issue #11).
 Every measurement is its own process (its own peak resident set):
 
 * memory: ``memory.py`` (3 increments, ``store="history"``, QDLDL, the
-  compiled kernels) on a hierarchy of 1 070 421 members (branching
-  4,4,4,4,4,4,4,4,3,4: the smallest of these trees above 10^6) and on the
-  1 398 101-member one of section 2, each with glibc's default malloc and
+  compiled kernels) on hierarchies of 10^6 members exactly and of 1 070 421
+  (:data:`TREES`) and on the 1 398 101-member one of section 2, each with
+  glibc's default malloc and
   with ``MALLOC_MMAP_THRESHOLD_=131072`` (every array of 128 kB or more is
   mapped on its own and returned to the system when freed, so the resident
   set follows what is alive); the earlier version runs this ``memory.py``
@@ -39,7 +39,11 @@ ROOT = HERE.parent
 OUT = HERE / "memory_results.json"
 RESULTS = HERE / "RESULTS.md"
 MMAP = {"MALLOC_MMAP_THRESHOLD_": "131072"}
-TREES = {"1.07M": ["--branching", "4,4,4,4,4,4,4,4,3,4"], "1.4M": ["--levels", "9"]}
+#: 10^6 members exactly (branching 3,4,4,6,3,4,3,5,3,5: 777 600 peeling leaves,
+#: 222 221 junctions), the 4-ary-like tree just above it (786 432 leaves,
+#: 284 085 junctions: more free DOFs per member) and section 2's largest
+TREES = {"1.00M": ["--branching", "3,4,4,6,3,4,3,5,3,5"],
+         "1.07M": ["--branching", "4,4,4,4,4,4,4,4,3,4"], "1.4M": ["--levels", "9"]}
 TARGET_MB = 1000.0
 
 
@@ -110,7 +114,11 @@ def section(res):
          "whole process (imports, scene, model, solve).  *mmap threshold*: "
          "`MALLOC_MMAP_THRESHOLD_=131072` set before Python starts (glibc then maps "
          "every array of 128 kB or more on its own and gives it back when it is freed; "
-         "by default the threshold grows to 32 MB and freed arrays stay in the heap).", "",
+         "by default the threshold grows to 32 MB and freed arrays stay in the heap).  "
+         "The trees: 10^6 members exactly (branching 3,4,4,6,3,4,3,5,3,5 from the root "
+         "to the leaves: 777 600 peeling leaves, 222 221 junctions), 1 070 421 (branching "
+         "4 and 3 next to the leaves: 786 432 leaves, 284 085 junctions, so more free "
+         "DOFs per member) and section 2's 1 398 101.", "",
          "| members | malloc | peak before [MB] | peak now [MB] | change | now per member [B] "
          "| target <= 1000 MB |", "|---|---|---|---|---|---|---|"]
     for tree in TREES:
@@ -122,10 +130,9 @@ def section(res):
             verdict = "met" if pn <= TARGET_MB else f"missed by {pn / TARGET_MB - 1:.0%}"
             L.append(f"| {n['members']:,} | {malloc} | {pb:.0f} | **{pn:.0f}** | "
                      f"{pn / pb - 1:+.0%} | {pn * 2**20 / n['members']:.0f} | "
-                     f"{verdict if tree == '1.07M' else '(1.4 M: above 10^6)'} |")
-    n = _row(mem, "1.07M", "mmap threshold", "current") or _row(mem, "1.07M", "default",
-                                                                 "current")
-    b = _row(mem, "1.07M", "default", "baseline")
+                     f"{verdict if tree == '1.00M' else '(above 10^6)'} |")
+    n = _row(mem, "1.00M", "default", "current")
+    b = _row(mem, "1.00M", "default", "baseline")
     if n and n.get("parts_mb"):
         p = n["parts_mb"]
         q = b.get("parts_mb", {}) if b else {}
@@ -133,10 +140,12 @@ def section(res):
                  ("model", "model (without what it shares with the scene)"),
                  ("pattern", "sparsity pattern"), ("problem_rest", "rest of the problem"),
                  ("qdldl_rss", "QDLDL's solver object (resident set it adds)"),
-                 ("factor", "QDLDL's factor (the arrays `factors()` returns)"),
+                 ("factor", "QDLDL's factor (the copy `factors()` returns: made "
+                            "now only where the pivots are checked, `solve_spd`)"),
                  ("evaluation", "one evaluation"), ("iterate", "one Newton iterate "
                                                               "(positions + evaluation)"),
-                 ("tangent", "one tangent (sources + triangle)"),
+                 ("tangent", "one tangent (sources + triangle; the sources are "
+                             "dropped once it is factored)"),
                  ("history", "stored history (4 rows)")]
         L += ["", f"By part at {n['members']:,} members (arrays held, MB; `parts_mb` of "
               "memory.py; a view counts as the array it views):", "",

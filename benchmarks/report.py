@@ -102,7 +102,7 @@ def memory_goal(path=HERE / "memory_results.json"):
         mem = json.loads(Path(path).read_text())["memory"]
     except (OSError, KeyError, ValueError):
         return []
-    now = [d for d in mem if d["code"] == "current" and d["tree"] == "1.07M"]
+    now = [d for d in mem if d["code"] == "current" and d["tree"] == "1.00M"]
     if not now:
         return []
     text = "; ".join(f"{d['solve']['peak']:.0f} MB ({d['malloc']} malloc)" for d in now)
