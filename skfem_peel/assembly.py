@@ -230,6 +230,7 @@ class Tangent:
         self.shape = (pattern.n, pattern.n)
         self._full = self._upper = None
         self._asym = None            # (free-node rows, (k, 9) antisymmetric blocks)
+        self._diag = None            # the diagonal, once a product needs it
 
     def _gather(self, src, lower):
         p = self.pattern
@@ -322,7 +323,9 @@ class Tangent:
     def __matmul__(self, v):
         if self._full is None and np.ndim(v) == 1:
             U = self.upper                  # symmetric part: U + U^T - diag(U)
-            y = U @ v + U.T @ v - self.diagonal() * v
+            if self._diag is None:          # (GMRES multiplies several times)
+                self._diag = self.diagonal()
+            y = U @ v + U.T @ v - self._diag * v
             if self._asym is not None and len(self._asym[0]):
                 y += self.pattern.node_block_product(*self._asym, v)   # antisymmetric part
             return y

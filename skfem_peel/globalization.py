@@ -243,7 +243,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     merit, kept in ``[alpha / 10, alpha / 2]``) until the merit decreases
     sufficiently (Armijo)."""
     du = _capped(du, cfg)
-    free = (problem.free_comp, problem.free_node)
+    free = problem.free_flat
     alpha = 1.0
     taut = np.zeros(0, np.int64)
     corrections = MAX_CORRECTIONS
@@ -254,7 +254,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
                         l_p0=it.ev.l_p)
         if trial.finite():
-            step = trial.x[free] - it.x[free]          # alpha du, unless projected
+            step = np.take(trial.x, free) - np.take(it.x, free)   # alpha du, unless projected
             dec = merit.decrease(it, trial, step)
             if merit.accepts(it, trial, step, dec, alpha):
                 return trial
@@ -276,7 +276,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
                     soc = _second_order_correction(problem, state, it, trial, alpha * du,
                                                    taut, stats)
                     if soc is not None:
-                        step2 = soc.x[free] - it.x[free]
+                        step2 = np.take(soc.x, free) - np.take(it.x, free)
                         dec2 = merit.decrease(it, soc, step2)
                         if merit.accepts(it, soc, step2, dec2, 1.0):
                             logger.debug("full step rejected; accepted with its second-"

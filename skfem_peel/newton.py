@@ -117,8 +117,8 @@ def _start(problem, state, tau, stats, merit, x0=None):
         # evaluation less held); it is evaluated again if it is the better
         first = Summary.of(it, merit.name == "energy")
         del it
-        xp = state.x.copy()
-        xp[problem.free_comp, problem.free_node] += state.velocity * (tau - state.tau)
+        xp = state.x.copy(order="C")
+        xp.reshape(-1)[problem.free_flat] += state.velocity * (tau - state.tau)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
         if itp.finite() and (not first.finite() or merit.better(first, itp)):

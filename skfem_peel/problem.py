@@ -80,7 +80,7 @@ class Evaluation:
         pb = self.problem
         # residual at the free DOFs (forces: the (3, nnodes) array, or None
         # when the compiled evaluation has set g itself)
-        self.g = None if forces is None else forces[pb.free_comp, pb.free_node]
+        self.g = None if forces is None else np.take(forces, pb.free_flat)
         self._R = None
 
     @property
@@ -157,6 +157,10 @@ class Problem:
         self.N_floor = regularization * float(np.min(self.EA))
         self.free = m.free_dofs
         self.free_comp, self.free_node = _dof_comp_node(m.dof, self.free)
+        # the free DOFs as flat indices into a (3, nnodes) array: one take or
+        # one scatter (2-3x faster than indexing with (comp, node) pairs)
+        self.free_flat = (self.free_comp.astype(np.int64) * m.nnodes + self.free_node).astype(
+            np.int32 if 3 * m.nnodes < 2**31 - 1 else np.int64)
         self.free_nodes = np.unique(self.free_node)           # (the int32 of free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.linear = LinearSolver(linear_solver)
@@ -362,7 +366,7 @@ class Problem:
         m = self.model
         ms = ev.ms
         D = np.zeros((3, m.nnodes))
-        D[self.free_comp, self.free_node] = du
+        D.reshape(-1)[self.free_flat] = du
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
         along = np.einsum('ij,ij->j', rel, ms.n)
         dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l
@@ -408,8 +412,8 @@ class Problem:
 
     def add_free(self, x: np.ndarray, du: np.ndarray) -> np.ndarray:
         """``x`` with the free-DOF correction ``du`` added (a new array)."""
-        xt = x.copy()
-        xt[self.free_comp, self.free_node] += du
+        xt = x.copy(order="C")                      # (so that reshape is a view)
+        xt.reshape(-1)[self.free_flat] += du
         return xt
 
     # -- scales of the convergence test ---------------------------------------

@@ -145,8 +145,8 @@ def run(problem, result, state, F0, cfg, increments, rtol=None, max_cutbacks=8,
 
     def book(n, previous, s, ev, stats):
         """Book a converged increment; False if the run must stop."""
-        free = (problem.free_comp, problem.free_node)       # (the predictor's DOFs)
-        s.velocity = (s.x[free] - previous.x[free]) / (s.tau - previous.tau)
+        free = problem.free_flat                            # (the predictor's DOFs)
+        s.velocity = (np.take(s.x, free) - np.take(previous.x, free)) / (s.tau - previous.tau)
         why = inadmissible(problem, s, ev, cfg)
         if why is not None:
             result._stop(why[0], f"increment {n} (t = {s.tau:.6g}): {why[1]}", n)
