@@ -169,6 +169,20 @@ def section(res):
                      f"**{ns(r['per_iteration'])}** | {ns(s['kernel'])} | "
                      f"{ns(s['assembly'])} | {ns(s['linear'])} | {ns(s['other'])} | "
                      f"{r['rss_peak_mb']:.0f} |")
+        ratios = []
+        for window in ("onset", "peeling"):
+            b = [r for r in t if (r["window"], r["code"], r["malloc"]) ==
+                 (window, "baseline", "default")]
+            n = [r for r in t if (r["window"], r["code"], r["malloc"]) ==
+                 (window, "current", "default")]
+            if b and n:
+                ratios.append(f"{window} {b[0]['per_iteration'] / n[0]['per_iteration']:.2f}x")
+        if ratios:
+            L += ["", "Speed-up per iteration of this code over the earlier one in this run: "
+                  + ", ".join(ratios) + " (absolute times on this shared machine move by "
+                  "up to 50 % between runs; the ratios within one run hold).  Newton counts "
+                  "differ by a few per cent because the relaxation's colouring priorities "
+                  "changed (benchmarks/CHANGELOG.md)."]
     return "\n".join(L)
 
 
