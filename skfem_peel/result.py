@@ -98,9 +98,14 @@ class Result:
         self.newton_iterations.append(stats.iterations)
         self.factorizations.append(getattr(stats, "factorizations", 0))
         self.residuals.append(np.array(stats.residuals))
-        self.cutbacks.append(cuts)
+        self.cutbacks.append(cuts)               # (last: complete_rows counts it)
         if self.on_row is not None:
             self.on_row(self, len(self._t) - 1)
+
+    def complete_rows(self) -> int:
+        """Rows whose booking finished (``cutbacks`` is appended last: an
+        interrupt inside :meth:`_append` leaves the row incomplete)."""
+        return min(len(self._t), len(self.cutbacks))
 
     #: Per-row lists (one entry per stored increment).
     _ROWS = ("_t", "_lp", "_phi", "_active", "_x", "_R", "_N", "_lam", "_xp", "_Rp",

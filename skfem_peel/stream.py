@@ -139,6 +139,7 @@ class RunDirectory:
         result = self.result
         if result is None or not self.rows_written:
             return None
+        self._reconcile(result)
         if len(result._t) != self.rows_written:      # interrupted inside a row
             result = result.tail(0, self.rows_written)
         last = self.rows_written - 1
@@ -149,6 +150,29 @@ class RunDirectory:
             write_pvd(self.out / f"{self.prefix}.pvd", self.files, self.times)
         result.save(self.out / "result.npz")
         return result
+
+    def _reconcile(self, result) -> None:
+        """After an interruption: count a row whose booking was complete
+        (the result holds all of it) though the interrupt came between its
+        line in ``history.csv`` and the count, and make ``history.csv`` hold
+        exactly the counted rows (a line cut by the interrupt, or one too
+        many, is written again from the result)."""
+        n = self.rows_written
+        if len(result._t) > n and result.complete_rows() > n:
+            n += 1                                    # booked; its line may be out
+        path = self.out / "history.csv"
+        try:
+            text = path.read_text()
+        except OSError:
+            text = ""
+        if text.endswith("\n") and text.count("\n") == n + 1:    # header + n rows
+            self.rows_written = n
+            return
+        names, table = history_table(result.tail(0, n))
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(csv_lines(names, table, header=True))
+        os.replace(tmp, path)
+        self.rows_written = n
 
     def finish(self, result, **extra) -> dict:
         """The solve returned: last files, ``status.json`` from the result;

@@ -193,6 +193,36 @@ def test_interrupted_run_keeps_every_increment(tmp_path, sig):
     np.testing.assert_array_equal(h["left_l_p"], res.peel_length[:, 0])
 
 
+@pytest.mark.parametrize("where", ["after the line", "before the line"])
+def test_interrupt_inside_a_row_leaves_history_result_and_status_agreeing(tmp_path, monkeypatch,
+                                                                           where):
+    """Ctrl-C inside the booking of a row (after its history line is out but
+    before it is counted, or before the line): history.csv, the result file
+    and status.json name the same increments, the booked row included."""
+    from skfem_peel import stream
+
+    real = stream.RunDirectory.__call__
+
+    def cut(self, result, row):
+        if row < 6:
+            return real(self, result, row)
+        if where == "after the line":
+            names, table = stream.history_table(result.tail(row - 1))
+            self._csv.write(stream.csv_lines(names, table[-1:], header=False))
+            self._csv.flush()
+        raise KeyboardInterrupt
+    monkeypatch.setattr(stream.RunDirectory, "__call__", cut)
+    d = tmp_path / "d"
+    assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "50"]) == 130
+    status = json.loads((d / "status.json").read_text())
+    assert status["status"] == "interrupted" and status["completed_increments"] == 6
+    res = load_result(d)
+    assert res.n_increments == 6
+    h = read_history(d)
+    assert len(h["t"]) == 7
+    np.testing.assert_array_equal(h["left_l_p"], res.peel_length[:, 0])
+
+
 def test_an_exception_mid_run_is_recorded(tmp_path, capsys, monkeypatch):
     """A failure after some increments: status "error", the increments kept."""
     import skfem_peel
