@@ -206,7 +206,7 @@ def compile_scene(scene: Scene) -> Model:
     fixed[dof[:, front_node].ravel()] = True
     free = np.nonzero(~fixed)[0]
     t_end = max(h[0, -1] for h in hists)
-    peel_cols = _peel_columns(peel_strip)
+    peel_cols = index_run(peel_strip)
     Jcol = c["J"][peel_cols]
     J_start = np.array([j.value_and_slope(np.zeros(1))[0][0] if hasattr(j, "J")
                         else j for j in Jcol], dtype=float) if Jcol.dtype == object \
@@ -241,14 +241,13 @@ def compile_scene(scene: Scene) -> Model:
 
 
 
-def _peel_columns(peel_strip: np.ndarray):
-    """How the peeling strips' entries are taken from the scene's strip
-    columns: a slice when they are one run of strips (a builder adds them in
-    one call), so that the model shares the scene's arrays (they are never
-    written), else their indices (a copy)."""
-    if peel_strip.size and peel_strip[-1] - peel_strip[0] + 1 == peel_strip.size:
-        return slice(int(peel_strip[0]), int(peel_strip[-1]) + 1)
-    return peel_strip
+def index_run(idx: np.ndarray):
+    """Strictly increasing indices ``idx`` as a slice when they are one run (then what
+    they take is a view, not a copy: the peeling strips of a builder, added in
+    one call, share the scene's columns), else ``idx`` itself."""
+    if idx.size and idx[-1] - idx[0] + 1 == idx.size:
+        return slice(int(idx[0]), int(idx[-1]) + 1)
+    return idx
 
 
 def _check_scales(scene, c, peel_strip, J_start):

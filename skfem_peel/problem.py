@@ -32,6 +32,7 @@ from . import fast
 from .truss import (Geometry, MemberState, frozen, internal_forces, member_state,
                     peel_tangent_correction)
 from .linsolve import LinearSolver
+from .model import index_run
 from .peel import criterion, return_map
 
 EPS = float(np.finfo(float).eps)
@@ -90,7 +91,7 @@ class Evaluation:
             m = self.problem.model
             ms = self.ms
             if ms.lean:                     # from the positions: no (3, nelems) n
-                g = ms._geometry()
+                g = ms.require_geometry()
                 self._R = fast.internal_forces_x(ms.N, ms.l, g.x, g.t0, g.t1, m.nnodes)
             else:
                 self._R = internal_forces(ms.N, ms.n, m.t, m.nnodes)
@@ -140,10 +141,7 @@ class Problem:
         self.EA = m.E * m.A
         # the peeling members' entries: views when they are one run of
         # elements (one element per peeling strip, added together), else copies
-        pe = m.peel_elem
-        run = (slice(int(pe[0]), int(pe[-1]) + 1)
-               if pe.size and pe[-1] - pe[0] + 1 == pe.size and np.all(np.diff(pe) == 1)
-               else pe)
+        run = index_run(m.peel_elem)
         self.peel_run = run          # m.peel_elem, or the same as a slice
         self.EA_p = self.EA[run]
         self.l0_p = m.l0[run]

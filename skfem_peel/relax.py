@@ -30,35 +30,6 @@ def priority(nodes: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
-def colouring(t, ptr, members, nodes):
-    """Independent-set colouring of ``nodes`` (sorted, no repeats) in the
-    graph of the members ``t`` (no two nodes of one colour share a member),
-    Jones-Plassmann with :func:`priority`: a list of node arrays, one per
-    colour.  ``ptr``, ``members``: the members of node ``i`` are
-    ``members[ptr[i]:ptr[i + 1]]``."""
-    cnt = ptr[nodes + 1] - ptr[nodes]
-    own = np.repeat(np.arange(nodes.size), cnt)
-    E = members[np.repeat(ptr[nodes], cnt) + np.arange(cnt.sum())
-                - np.repeat(np.cumsum(cnt) - cnt, cnt)]
-    other = t[0, E] + t[1, E] - nodes[own]            # the member's other end
-    k = np.minimum(np.searchsorted(nodes, other), nodes.size - 1)
-    inner = nodes[k] == other                          # an edge inside ``nodes``
-    own, nbr = own[inner], k[inner]
-    wn = priority(nodes)
-    todo = np.ones(nodes.size, bool)
-    out = []
-    while todo.any():
-        wu = np.where(todo, wn, np.uint64(0))
-        nb = np.zeros(nodes.size, dtype=np.uint64)
-        np.maximum.at(nb, own, wu[nbr])
-        pick = todo & (wu > nb)
-        if not pick.any():          # (only a node with priority 0 is left)
-            pick[np.nonzero(todo)[0][0]] = True
-        out.append(nodes[pick])
-        todo &= ~pick
-    return out
-
-
 class Relaxation:
     """Local relaxation data of one :class:`~skfem_peel.problem.Problem`."""
 
@@ -79,8 +50,29 @@ class Relaxation:
         self.free_mask[problem.free_comp, problem.free_node] = True
 
     def colouring(self, nodes: np.ndarray) -> list:
-        """:func:`colouring` of ``nodes`` in this problem's member graph."""
-        return colouring(self.problem.model.t, self.ptr, self.members, nodes)
+        """Independent-set colouring of ``nodes`` (sorted, no repeats) in the
+        graph of the members (no two nodes of one colour share a member),
+        Jones-Plassmann with :func:`priority`: a list of node arrays, one per
+        colour."""
+        t = self.problem.model.t
+        E, own = self._gather(nodes)
+        other = t[0, E] + t[1, E] - nodes[own]            # the member's other end
+        k = np.minimum(np.searchsorted(nodes, other), nodes.size - 1)
+        inner = nodes[k] == other                          # an edge inside ``nodes``
+        own, nbr = own[inner], k[inner]
+        wn = priority(nodes)
+        todo = np.ones(nodes.size, bool)
+        out = []
+        while todo.any():
+            wu = np.where(todo, wn, np.uint64(0))
+            nb = np.zeros(nodes.size, dtype=np.uint64)
+            np.maximum.at(nb, own, wu[nbr])
+            pick = todo & (wu > nb)
+            if not pick.any():          # (only a node with priority 0 is left)
+                pick[np.nonzero(todo)[0][0]] = True
+            out.append(nodes[pick])
+            todo &= ~pick
+        return out
 
     def _gather(self, S):
         """Members of the nodes ``S`` and the position of their owner in ``S``."""

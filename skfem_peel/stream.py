@@ -133,13 +133,14 @@ class RunDirectory:
             **({"previous_run": "previous/"} if self.previous else {}), **fields))
 
     # -- at the end -------------------------------------------------------------------
-    def _close(self):
+    def _close(self, interrupted: bool = False):
         if self._csv is not None and not self._csv.closed:
             self._csv.close()
         result = self.result
         if result is None or not self.rows_written:
             return None
-        self._reconcile(result)
+        if interrupted:
+            self._reconcile(result)
         if len(result._t) != self.rows_written:      # interrupted inside a row
             result = result.tail(0, self.rows_written)
         last = self.rows_written - 1
@@ -161,11 +162,7 @@ class RunDirectory:
         if len(result._t) > n and result.complete_rows() > n:
             n += 1                                    # booked; its line may be out
         path = self.out / "history.csv"
-        try:
-            text = path.read_text()
-        except OSError:
-            text = ""
-        if text.endswith("\n") and text.count("\n") == n + 1:    # header + n rows
+        if _complete_lines(path) == n + 1:                        # header + n rows
             self.rows_written = n
             return
         names, table = history_table(result.tail(0, n))
@@ -194,7 +191,7 @@ class RunDirectory:
         if self.result is not None:          # the result file says so too
             self.result.status, self.result.message = status, message
         try:
-            self._close()
+            self._close(interrupted=True)
         except Exception as exc:            # the run's own error is the one to report
             message += f" (and writing the last files failed: {exc})"
         done = max(self.rows_written - 1, 0)
@@ -213,6 +210,23 @@ class RunDirectory:
         if (self.out / "result.npz").exists() and self.result is not None:
             files["result"] = "result.npz"
         return files
+
+
+def _complete_lines(path: Path, chunk: int = 1 << 20) -> int:
+    """Lines of ``path`` if it ends with a line break, else -1 (a line cut
+    short); read in chunks (a long run's history need not fit in memory)."""
+    lines, last = 0, b""
+    try:
+        with open(path, "rb") as f:
+            while True:
+                block = f.read(chunk)
+                if not block:
+                    break
+                lines += block.count(b"\n")
+                last = block[-1:]
+    except OSError:
+        return -1
+    return lines if last == b"\n" else -1
 
 
 def series_width(increments: Optional[int]) -> int:

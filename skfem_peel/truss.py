@@ -58,11 +58,18 @@ class Geometry:
         ls[self.peel_elem] += self.l_p                     # eq. 11
         return ls
 
-    def lambda_e(self, l: np.ndarray) -> np.ndarray:
-        lam = l / self.l_star()                            # eq. 10
-        if self.off is not None:
-            lam[self.off] = 1.0                            # detached: unstressed
-        return lam
+    def stretches(self, l: np.ndarray, peeling: bool = False):
+        """``(l*, lambda_e)`` of all members, or with ``peeling`` of the
+        peeling members only (``l`` their lengths)."""
+        if peeling:
+            ls = self.l0[self.peel_elem] + self.l_p        # eq. 11
+            off = None if self.off is None else self.off[self.peel_elem]
+        else:
+            ls, off = self.l_star(), self.off
+        lam = l / ls                                       # eq. 10
+        if off is not None:
+            lam[off] = 1.0                                 # detached: unstressed
+        return ls, lam
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,31 +96,32 @@ class MemberState:
     slack: np.ndarray                   # bool: shorter than stress-free, carries nothing
     geometry: Optional[Geometry] = None
 
-    def _geometry(self) -> Geometry:
+    def require_geometry(self) -> Geometry:
+        """The geometry of a lean state (what its unstored fields follow from)."""
         assert self.geometry is not None, "a member state without its fields or geometry"
         return self.geometry
 
     @property
     def n(self) -> np.ndarray:
         """(3, nelems) unit vectors from start to end."""
-        return self._n if self._n is not None else frozen(self._geometry().n(self.l))
+        return self._n if self._n is not None else frozen(self.require_geometry().n(self.l))
 
     @property
     def l_star(self) -> np.ndarray:
         """Stress-free lengths ``l* = l0 + l_p`` (eq. 11)."""
-        return self._l_star if self._l_star is not None else frozen(self._geometry().l_star())
+        return self._l_star if self._l_star is not None else frozen(self.require_geometry().l_star())
 
     @property
     def lambda_e(self) -> np.ndarray:
         """Elastic stretches ``l / l*`` (eq. 10; 1 for detached members)."""
         return (self._lambda_e if self._lambda_e is not None
-                else frozen(self._geometry().lambda_e(self.l)))
+                else frozen(self.require_geometry().stretches(self.l)[1]))
 
     def unit(self, members) -> np.ndarray:
         """``n[:, members]`` (of a lean state without computing every member's)."""
         if self._n is not None:
             return self._n[:, members]
-        return self._geometry().n(self.l[members], members)
+        return self.require_geometry().n(self.l[members], members)
 
     def stretch(self, members) -> np.ndarray:
         """``lambda_e[members]`` (of a lean state at the peeling members
@@ -121,10 +129,7 @@ class MemberState:
         g = self.geometry
         if self._lambda_e is not None or g is None or members is not g.peel_elem:
             return self.lambda_e[members]
-        lam = self.l[members] / (g.l0[members] + g.l_p)    # eqs. 10-11
-        if g.off is not None:
-            lam[g.off[members]] = 1.0
-        return lam
+        return g.stretches(self.l[members], peeling=True)[1]
 
     @property
     def lean(self) -> bool:
@@ -135,11 +140,7 @@ class MemberState:
         """Stored energy ``1/2 EA l* (ln lambda_e)^2`` of every member (0 when
         slack or off): the C1 tension-only energy whose gradient is ``N``."""
         if self.lean:                       # l* once
-            g = self._geometry()
-            l_star = g.l_star()
-            lam = self.l / l_star
-            if g.off is not None:
-                lam[g.off] = 1.0
+            l_star, lam = self.require_geometry().stretches(self.l)
         else:
             l_star, lam = self.l_star, self.lambda_e
         W = 0.5 * EA * l_star * np.log(lam) ** 2

@@ -7,7 +7,7 @@ import skfem_peel as sp
 from skfem_peel import newton
 from skfem_peel.build import hierarchy
 from skfem_peel.problem import Problem
-from skfem_peel.relax import Relaxation, colouring
+from skfem_peel.relax import Relaxation
 
 
 def _one_free_node():
