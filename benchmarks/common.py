@@ -237,6 +237,7 @@ class Instrument:
 
         linsolve.LinearSolver.__init__ = ls_init
         self._undo.append((linsolve.LinearSolver, "__init__", init))
+        self._wrap_qdldl()
         self._wrap(solver.Problem, "evaluate", "Problem.evaluate")
         self._wrap(solver.Problem, "tangent", "Problem.tangent")
         self._wrap(solver.Problem, "__init__", "setup")
@@ -244,6 +245,51 @@ class Instrument:
         from skfem_peel import result
         self._wrap(result.Result, "_append", "store")
         return self
+
+    def _wrap_qdldl(self):
+        """Time QDLDL's constructions (ordering + symbolic analysis + one
+        numeric factorization) apart from its numeric updates, so that the
+        one-time symbolic analysis of a solve can be told from the per-iteration
+        work (:meth:`analysis`)."""
+        try:
+            import qdldl
+        except ImportError:
+            return
+        orig, t, calls = qdldl.Solver, self.t, self.calls
+        for key in ("qdldl.construct", "qdldl.update"):
+            t.setdefault(key, 0.0)
+            calls.setdefault(key, 0)
+
+        class Timed:
+            def __init__(self, *a, **k):
+                t0 = time.perf_counter()
+                self._s = orig(*a, **k)
+                t["qdldl.construct"] += time.perf_counter() - t0
+                calls["qdldl.construct"] += 1
+
+            def update(self, *a, **k):
+                t0 = time.perf_counter()
+                out = self._s.update(*a, **k)
+                t["qdldl.update"] += time.perf_counter() - t0
+                calls["qdldl.update"] += 1
+                return out
+
+            def __getattr__(self, name):
+                return getattr(self._s, name)
+
+        qdldl.Solver = Timed
+        self._undo.append((qdldl, "Solver", orig))
+
+    def analysis(self):
+        """One-time cost of the linear solver: QDLDL's ordering and symbolic
+        analysis, estimated as its constructions' time less one numeric update
+        (the mean of the run's) each; 0 with SuperLU (which has no separate
+        analysis: its every factorization orders anew)."""
+        n_c, n_u = self.calls.get("qdldl.construct", 0), self.calls.get("qdldl.update", 0)
+        if not n_c:
+            return 0.0
+        upd = self.t["qdldl.update"] / n_u if n_u else 0.0
+        return max(self.t["qdldl.construct"] - n_c * upd, 0.0)
 
     def __exit__(self, *exc):
         for owner, name, orig in reversed(self._undo):
@@ -255,13 +301,15 @@ class Instrument:
 
     def split(self, total):
         """Seconds per category: kernel, assembly, linear, return map, other
-        (``total`` minus the one-time setup, see :meth:`setup`)."""
+        (``total`` minus the one-time setup and symbolic analysis, see
+        :meth:`setup` and :meth:`analysis`)."""
         g = self.t.get
-        total = total - g("setup", 0.0)
+        an = self.analysis()
+        total = total - g("setup", 0.0) - an
         kernel = sum(g(k, 0.0) for k in self.KERNEL)
         # Pattern.assemble includes the tangent_blocks it calls (kernel)
         assembly = sum(g(k, 0.0) for k in self.ASSEMBLY) - g("tangent_blocks", 0.0)
-        linear = max(g("linear_solve", 0.0) - g("Tangent.gather", 0.0), 0.0)
+        linear = max(g("linear_solve", 0.0) - g("Tangent.gather", 0.0) - an, 0.0)
         rmap = g("return_map", 0.0)
         return dict(kernel=kernel, assembly=assembly, linear=linear, return_map=rmap,
                     other=max(total - kernel - assembly - linear - rmap, 0.0))

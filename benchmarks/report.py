@@ -172,14 +172,16 @@ def windows(sc, path):
 
 
 def _scaling_rows(runs):
-    return rows((r["levels"], "", "", r["backend"], "", r["error"][:80], *[""] * 12)
+    return rows((r["levels"], "", "", r["backend"], "", r["error"][:80], *[""] * 13)
                 if "error" in r else (
         r["levels"], g(N), g(r["free_dofs"]), r["backend"], r["repeats"],
         " ".join(map(str, m["iterations_per_increment"])), g(m["per_iteration"] * 1e3),
         ns(m["per_iteration"], N), f"{m['per_iteration'] / N * 1e9 / FL:.1f}",
         *[ns(m["split_per_iteration"][p], N) for p in PARTS],
+        g(m.get("per_iteration_all", m["per_iteration"]) * 1e3),
         f"{m['calls'].get('Problem.evaluate', 0) / max(m['iterations'], 1):.2f}",
-        m["fallbacks"], g(m["setup"]), f"{r['rss_peak_mb']:.0f}")
+        m["fallbacks"], f"{g(m['setup'])} + {g(m.get('analysis', 0.0))}",
+        f"{r['rss_peak_mb']:.0f}")
         for r, m, N in ((r, r.get("median_run"), r.get("members"))
                         for r in sorted(runs, key=lambda r: (r["levels"], r["backend"]))))
 

@@ -85,15 +85,19 @@ def measure(model, increments, backend, progress=False, formulation="paper"):
         total = time.perf_counter() - t0
     its = int(sum(res.newton_iterations))
     setup = ins.setup()
+    analysis = ins.analysis()        # QDLDL's ordering + symbolic analysis (once a solve)
     solve_time = total - setup
     split = ins.split(total)
     ls = ins.linear_solvers[-1] if ins.linear_solvers else None
     return dict(status=res.status, message=res.message, total=total, setup=setup,
-                solve=solve_time, iterations=its,
+                solve=solve_time, analysis=analysis, iterations=its,
                 factorizations=int(sum(i["factorizations"] for i in incs)),
                 evaluations=int(sum(i["evaluations"] for i in incs)),
                 iterations_per_increment=[int(i) for i in res.newton_iterations[1:]],
-                per_iteration=solve_time / max(its, 1),
+                # per iteration: the one-time symbolic analysis excluded (listed
+                # apart, like the setup); with it, per_iteration_all
+                per_iteration=(solve_time - analysis) / max(its, 1),
+                per_iteration_all=solve_time / max(its, 1),
                 split_per_iteration={k: v / max(its, 1) for k, v in split.items()},
                 calls={k: v for k, v in ins.calls.items()},
                 times={k: v for k, v in ins.t.items()},

@@ -146,16 +146,17 @@ class Pattern:
         if not self.has_full:
             self._build(*self._args, full=True, lower=False)
 
-    def node_block_product(self, rows, blocks, v):
+    def node_block_product(self, rows, blocks, v, out=None):
         """``B v`` for 3x3 ``blocks`` (k, 9) on the diagonal blocks of the
-        free nodes ``rows`` (positions in ``fpos`` order; entries of
-        prescribed DOFs dropped)."""
+        distinct free nodes ``rows`` (positions in ``fpos`` order; entries of
+        prescribed DOFs dropped); with ``out``, added to it."""
         nd = self.node_dofs[:, rows]                          # (3, k)
         vn = np.where(nd >= 0, v[nd], 0.0)
         y = np.einsum('kij,jk->ik', blocks.reshape(-1, 3, 3), vn)
-        out = np.zeros_like(v)
+        if out is None:
+            out = np.zeros_like(v)
         ok = nd >= 0
-        out[nd[ok]] = y[ok]
+        out[nd[ok]] += y[ok]                                  # (distinct DOFs)
         return out
 
     def node_block_matrix(self, rows, blocks):
@@ -179,8 +180,8 @@ class Pattern:
         diag = src[:9 * self.nfn].reshape(self.nfn, 9)
         diag[...] = self.incidence @ k9.T                      # sum of k at each node
         np.negative(k9[:, self.internal].T, out=src[9 * self.nfn:].reshape(-1, 9))
-        self._add_node_blocks(src, ss_extra, start_nodes)
-        return Tangent(self, src, symmetric)
+        rows = self._add_node_blocks(src, ss_extra, start_nodes)
+        return Tangent(self, src, symmetric, rows)
 
     def assemble_state(self, ms, N_floor, ss_extra=None, start_nodes=None, symmetric=True):
         """:meth:`assemble` of the blocks :func:`skfem_peel.truss.tangent_blocks`
@@ -190,20 +191,23 @@ class Pattern:
             return self.assemble(tangent_blocks(ms, N_floor), ss_extra, start_nodes, symmetric)
         src = np.empty(self.nsrc)
         fast.tangent_sources(ms, N_floor, self, src)
-        self._add_node_blocks(src, ss_extra, start_nodes)
-        return Tangent(self, src, symmetric)
+        rows = self._add_node_blocks(src, ss_extra, start_nodes)
+        return Tangent(self, src, symmetric, rows)
 
     def _add_node_blocks(self, src, ss_extra, start_nodes):
         """Add the blocks ``ss_extra`` (3, 3, m) to the diagonal blocks of
-        ``start_nodes`` (repeated nodes summed)."""
+        ``start_nodes`` (repeated nodes summed); returns the free-node rows
+        of those blocks (the only ones a non-symmetric ``ss_extra`` can make
+        non-symmetric), None when there are none."""
         if ss_extra is None or start_nodes is None or not len(start_nodes):
-            return
+            return None
         diag = src[:9 * self.nfn].reshape(self.nfn, 9)
         fp = self.fpos[start_nodes]
         ok = np.nonzero(fp >= 0)[0]
         inc = csr_matrix((np.ones(ok.size), (fp[ok], ok)),
                          shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
         diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
+        return np.unique(fp[ok])
 
     def matrix(self, k, ss_extra=None, start_nodes=None):
         """The full CSR matrix of :meth:`assemble` (``start_nodes``: the nodes
@@ -223,10 +227,13 @@ class Tangent:
     drops the sources: the triangle (and those blocks) are the whole matrix.
     """
 
-    def __init__(self, pattern, src, symmetric):
+    def __init__(self, pattern, src, symmetric, asym_rows=None):
         self.pattern = pattern
         self.src = src
         self.symmetric = symmetric
+        # the free-node rows whose diagonal block may be non-symmetric (those
+        # of the peel-front blocks; None: any)
+        self._rows = asym_rows
         self.shape = (pattern.n, pattern.n)
         self._full = self._upper = None
         self._asym = None            # (free-node rows, (k, 9) antisymmetric blocks)
@@ -245,15 +252,17 @@ class Tangent:
             return
         nfn = self.pattern.nfn
         d = self.src[:9 * nfn].reshape(nfn, 9)
-        a = 0.5 * (d - d[:, _T9])
-        rows = np.nonzero(np.any(a != 0.0, axis=1))[0]
-        blocks = a[rows]
-        del a
+        cand = np.arange(nfn) if self._rows is None else self._rows
+        dc = d[cand]
+        a = 0.5 * (dc - dc[:, _T9])
+        nz = np.nonzero(np.any(a != 0.0, axis=1))[0]
+        rows, blocks = cand[nz], a[nz]
+        del a, dc
         d[rows] -= blocks                                 # (d + d^T) / 2 there
         self._asym = (rows, blocks)
 
     def _derived(self, src):
-        new = Tangent(self.pattern, src, self.symmetric)
+        new = Tangent(self.pattern, src, self.symmetric, self._rows)
         new._asym = self._asym
         return new
 
@@ -325,9 +334,11 @@ class Tangent:
             U = self.upper                  # symmetric part: U + U^T - diag(U)
             if self._diag is None:          # (GMRES multiplies several times)
                 self._diag = self.diagonal()
-            y = U @ v + U.T @ v - self._diag * v
+            y = U @ v
+            y += U.T @ v
+            y -= self._diag * v
             if self._asym is not None and len(self._asym[0]):
-                y += self.pattern.node_block_product(*self._asym, v)   # antisymmetric part
+                self.pattern.node_block_product(*self._asym, v, out=y)   # antisymmetric part
             return y
         return self.full @ v
 

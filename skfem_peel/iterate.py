@@ -136,4 +136,6 @@ def iterate(problem: Problem, state: State, x: np.ndarray, stats: Stats,
 def tolerance(problem: Problem, it: Iterate, cfg: Settings) -> float:
     """Convergence threshold of ``||R_free||`` at this iterate."""
     target = min(cfg.tol, cfg.force_rtol * problem.force_scale(it.ev))
+    if problem.roundoff_bound(it.x, it.ev) <= target:     # (the usual case: no gathers)
+        return target
     return max(target, problem.roundoff(it.x, it.ev))

@@ -161,6 +161,7 @@ class Problem:
             np.int32 if 3 * m.nnodes < 2**31 - 1 else np.int64)
         self.free_nodes = np.unique(self.free_node)           # (the int32 of free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
+        self.presc_nodes = np.unique(self.presc_node)         # nodes with a prescribed DOF
         self.linear = LinearSolver(linear_solver)
         # (QDLDL needs only the lower triangle's indices; SuperLU the full CSR's)
         self.pattern = (Pattern(m.t, m.dof, self.free, m.dof.size,
@@ -168,6 +169,7 @@ class Problem:
                         if self.free.size else None)
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
         self._D: Optional[np.ndarray] = None
+        self._EA_l0: Optional[float] = None         # ||EA / l0||, on first use
         # "below the substrate" beyond the scene's geometric tolerance
         size = max(1.0, float(np.max(np.abs(m.X - m.substrate_point[:, None]))))
         self.geom_tol = getattr(m.scene, "tol", 1e-9) * size
@@ -419,6 +421,17 @@ class Problem:
         """The largest member force: the scale of a relative tolerance."""
         return float(np.max(np.abs(ev.ms.N), initial=0.0))
 
+    def roundoff_bound(self, x: np.ndarray, ev: Evaluation) -> float:
+        """An upper bound of :meth:`roundoff` from two short passes (the
+        forces, the coordinates): ``|| |N| + EA |x| / l* || <= ||N|| +
+        ||EA / l0|| max |x|``, since ``l* = l0 + l_p >= l0`` (``l_p`` starts at
+        0 and never decreases, eq. 16)."""
+        if self._EA_l0 is None:
+            self._EA_l0 = float(np.linalg.norm(self.EA / self.model.l0))
+        N = ev.ms.N
+        return EPS * np.sqrt(2.0) * (float(np.sqrt(np.dot(N, N)))
+                                     + self._EA_l0 * float(np.max(np.abs(x))))
+
     def roundoff(self, x: np.ndarray, ev: Evaluation) -> float:
         """Round-off level of ``||R_free||``.
 
@@ -450,7 +463,7 @@ class Problem:
         component) below the substrate plane beyond the scene's tolerance,
         and their heights."""
         m = self.model
-        nodes = np.unique(self.presc_node) if prescribed else self.free_nodes
+        nodes = self.presc_nodes if prescribed else self.free_nodes
         h = (x[:, nodes] - m.substrate_point[:, None]).T @ m.substrate_normal
         low = h < -self.geom_tol
         return nodes[low], h[low]

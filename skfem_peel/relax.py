@@ -13,7 +13,8 @@ convergence, only save it iterations.
 """
 import numpy as np
 
-from .truss import member_state, peel_tangent_correction, tangent_blocks
+from .truss import Geometry, MemberState, frozen, member_state, peel_tangent_correction, \
+    tangent_blocks
 from .peel import return_map
 
 SIGMA = 1e-4
@@ -143,6 +144,65 @@ class Relaxation:
         H = np.zeros((S.size, 9))
         np.add.at(H, own, k.reshape(9, -1).T)
         return Wn, g, H.reshape(-1, 3, 3)
+
+    def moved(self, ev, x_old, x, nodes, l_p_n, detached):
+        """The evaluation at ``x``, which differs from ``x_old`` (evaluated
+        as ``ev``) only at the free ``nodes``, made from ``ev`` by evaluating
+        again only the members of those nodes (their return map, forces and
+        the residual's change at their ends); moves their fronts in ``x``.
+        Returns ``(evaluation, members)`` or None where a full evaluation is
+        needed (the NumPy evaluation, which keeps whole member states;
+        substrate contact; or when the members are a large part of all)."""
+        from .problem import Evaluation           # (problem imports this module)
+        pb = self.problem
+        m = pb.model
+        if not pb._fused or pb.contact or not ev.ms.lean:
+            return None
+        E = np.unique(self._gather(nodes)[0])
+        if 4 * E.size > m.nelems:
+            return None
+        old = ev.ms
+        p = self.peel_of[E]
+        is_p = p >= 0
+        ip = p[is_p]
+        l_p, active, moving = ev.l_p.copy(), ev.active.copy(), ev.moving.copy()
+        ipl = ip[~detached[ip]]
+        if ipl.size:                              # the return map of their fronts
+            lp, act, mov, _ = return_map(
+                np.take(x, m.t[0, m.peel_elem[ipl]], axis=1), m.X_e[:, ipl], m.n_p[:, ipl],
+                pb.l0_p[ipl], l_p_n[ipl], pb.EA_p[ipl], m.adhesion, ipl, pb.phi_fn,
+                tension_only=True, l_p0=ev.l_p[ipl])
+            l_p[ipl], active[ipl], moving[ipl] = lp, act, mov
+            x[:, m.front_node[ipl]] = m.X_e[:, ipl] + lp * m.n_p[:, ipl]      # eq. 1
+        lp_e = np.zeros(E.size)
+        lp_e[is_p] = l_p[ip]
+        geo = old.require_geometry()
+        off = None if geo.off is None else geo.off[E]
+        new = member_state(x, m.t[:, E], m.l0[E], pb.EA[E], lp_e, off)
+        # the residual's change at the members' ends: -N n at starts, +N n at ends
+        dF = new.N * new.n - old.N[E] * geo.n(old.l[E], E)
+        g = ev.g.copy()
+        pat = pb.pattern
+        for ends, sign in ((m.t[0, E], -1.0), (m.t[1, E], 1.0)):
+            fp = pat.fpos[ends]
+            ok = fp >= 0
+            nd = pat.node_dofs[:, fp[ok]]
+            keep = nd >= 0
+            np.add.at(g, nd[keep], sign * dF[:, ok][keep])
+        arrays = []
+        for a, b in ((old.l, new.l), (old.N, new.N), (old.dN_dl, new.dN_dl),
+                     (old.slack, new.slack)):
+            a = a.copy()
+            a[E] = b
+            arrays.append(frozen(a))
+        l, N, dN_dl, slack = arrays
+        geometry = Geometry(frozen(x), geo.t0, geo.t1, geo.l0, geo.peel_elem,
+                            frozen(l_p), geo.off)
+        out = Evaluation(l_p, active, moving, MemberState(l, None, None, None, N, dN_dl,
+                                                           slack, geometry),
+                         None, pb, detached)
+        out.g = g
+        return out, E
 
     def relax(self, x, l_p_n, detached, l_p, nodes, iterations=3, tol=0.0,
               residual=False):

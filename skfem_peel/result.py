@@ -48,7 +48,7 @@ class Result:
         self.status = "completed"
         self.message = ""
         self.failed_increment = None
-        self._presc_nodes = np.unique(problem.presc_node)
+        self._presc_nodes = problem.presc_nodes
         # one entry per stored row (see _ROWS)
         self._t: list[float] = []
         self._lp: list[np.ndarray] = []

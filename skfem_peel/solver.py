@@ -162,7 +162,7 @@ def solve(scene: Union[Scene, Model], increments: int = _D["increments"], formul
     stats0 = Stats()
     stats0.residuals.append(0.0)
     result._append(state, ev0, stats0, 0, np.zeros(0, np.int64))
-    F0 = ev0.R[:, np.unique(problem.presc_node)].copy()
+    F0 = ev0.R[:, problem.presc_nodes].copy()
     # neither the first evaluation nor the first state is held through the run
     # (the run lets go of each state once the next is booked)
     del ev0, state

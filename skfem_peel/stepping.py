@@ -140,7 +140,7 @@ def run(problem, result, state, F0, cfg, increments, rtol=None, max_cutbacks=8,
     """Step along the load path, booking every admissible increment in
     ``result``; stops (with a status and message in ``result``) at the first
     increment that fails or is not admissible.  ``F0``: the forces at the
-    prescribed nodes (``np.unique(problem.presc_node)``) at the start."""
+    prescribed nodes (``problem.presc_nodes``) at the start."""
     model = problem.model
 
     def book(n, previous, s, ev, stats):
@@ -181,7 +181,7 @@ def run(problem, result, state, F0, cfg, increments, rtol=None, max_cutbacks=8,
     # adaptive increments: the error of the piecewise-linear reaction curve
     # of the prescribed nodes, h2^2 |s2 - s1| / (4 (h1 + h2)) for slopes s1,
     # s2 over the last two steps h1, h2, is kept near rtol * max |F|
-    presc = np.unique(problem.presc_node)
+    presc = problem.presc_nodes
     h_max, h_min = T / increments, T * 1e-9
     h = min(h_max, T * 1e-5)          # the first step has no error estimate
     ts, Fs = [0.0], [F0]

@@ -78,3 +78,49 @@ def test_relaxation_changes_the_cost_not_the_result(formulation, monkeypatch):
     F = np.abs(a.reactions).max()
     np.testing.assert_allclose(a.reactions, b.reactions, atol=1e-7 * F)
     np.testing.assert_allclose(a.peel_length, b.peel_length, atol=1e-6)
+
+
+@pytest.mark.parametrize("formulation", ["consistent", "paper"])
+def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypatch):
+    """After a relaxation the iterate is made from the last one by evaluating
+    again only the members of the relaxed junctions (compiled evaluation):
+    forces, residual, peel lengths, fronts and energies equal those of a full
+    evaluation of the same positions, to round-off."""
+    pytest.importorskip("numba")
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
+    scene, _ = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=1.2)
+    m = scene.compile()
+    res = sp.solve(m, increments=12, tension_only="slack", formulation=formulation)
+    assert res.ok and np.any(res.peel_length[-1] > 0)
+    pb = Problem(m, formulation, tension_only="slack")
+    assert pb._fused
+    lp_n = res.peel_length[-1].copy()
+    det = np.zeros(m.npeel, bool)
+    x = res.positions[-1].copy()
+    pb.place_prescribed(x, 1.05 * m.t_end)            # a little further: fronts move
+    ev = pb.evaluate(x, lp_n, det)
+    assert ev.moving.any()
+    rel = Relaxation(pb)
+    rn = np.sqrt(np.bincount(pb.free_node, ev.g ** 2, minlength=m.nnodes))
+    hot = np.nonzero(rn > 0.05 * rn.max())[0]
+    x1 = x.copy()
+    rel.relax(x1, lp_n, det, ev.l_p, hot)
+    assert np.any(x1 != x)
+    new, E = rel.moved(ev, x, x1, hot, lp_n, det)
+    full = pb.evaluate(x1.copy(), lp_n, det, ev.l_p)
+    F = np.abs(full.ms.N).max()
+    np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
+    np.testing.assert_allclose(new.ms.N, full.ms.N, rtol=0, atol=1e-12 * F)
+    np.testing.assert_allclose(new.ms.l, full.ms.l, rtol=1e-13)
+    np.testing.assert_allclose(new.l_p, full.l_p, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(new.ms.geometry.x, x1, rtol=0, atol=1e-11)
+    assert np.array_equal(new.moving, full.moving) and np.array_equal(new.ms.slack,
+                                                                      full.ms.slack)
+    # the energies, patched from the last iterate's
+    from skfem_peel.iterate import Iterate
+    it = Iterate(x, ev, ev.g, ev.g, 0.0, np.zeros(0, np.int64))
+    it.W
+    W, A = newton._moved_energies(pb, it, new, E)
+    W_full, A_full = pb.energy(full)
+    np.testing.assert_allclose(W, W_full, rtol=1e-10, atol=1e-14 * F)
+    np.testing.assert_allclose(A, A_full, rtol=1e-10, atol=1e-16)
