@@ -86,7 +86,12 @@ def run(baseline: Path):
                                     members=d["members"], status=r["status"],
                                     iterations=r["iterations"],
                                     factorizations=r.get("factorizations"),
-                                    per_iteration=r["per_iteration"],
+                                    # (with the one-time symbolic analysis: the
+                                    # earlier scaling.py does not time it apart)
+                                    per_iteration=r.get("per_iteration_all",
+                                                        r["per_iteration"]),
+                                    per_iteration_excl=r["per_iteration"]
+                                    if "per_iteration_all" in r else None,
                                     split=r["split_per_iteration"],
                                     rss_peak_mb=d["rss_peak_mb"]))
             print(f"time {window} {code} {malloc}: "
@@ -157,16 +162,22 @@ def section(res):
     if t:
         L += ["", "Time per Newton iteration in the same run (section 2's protocol, "
               "QDLDL, numba kernels; onset one repeat, peeling the median of three; "
-              "ns per member per iteration):", "",
+              "ns per member per iteration, QDLDL's one-time ordering and symbolic "
+              "analysis included, as the earlier version measured it; this version "
+              "also times it apart; the split columns are this version's without it):",
+              "",
               "| window | members | code | malloc | its | factorizations | ns/member/it | "
+              "without the symbolic analysis | "
               "kernel | assembly | linear | other | peak RSS [MB] |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
         for r in t:
             ns = lambda v: f"{v / r['members'] * 1e9:.0f}"  # noqa: E731
             s = r["split"]
             L.append(f"| {r['window']} | {r['members']:,} | {c[r['code']]} ({r['code']}) | "
                      f"{r['malloc']} | {r['iterations']} | {r.get('factorizations')} | "
-                     f"**{ns(r['per_iteration'])}** | {ns(s['kernel'])} | "
+                     f"**{ns(r['per_iteration'])}** | "
+                     f"{ns(r['per_iteration_excl']) if r.get('per_iteration_excl') else '–'} | "
+                     f"{ns(s['kernel'])} | "
                      f"{ns(s['assembly'])} | {ns(s['linear'])} | {ns(s['other'])} | "
                      f"{r['rss_peak_mb']:.0f} |")
         ratios = []
