@@ -55,11 +55,15 @@ def _commit(path):
         return "?"
 
 
-def run(baseline: Path):
+def run(baseline: Path, time_only: bool = False):
     codes = {"baseline": baseline.resolve(), "current": ROOT}
     out = dict(machine=common.machine(), commits={k: _commit(v) for k, v in codes.items()},
                memory=[], time=[])
-    for tree, args in TREES.items():
+    if time_only:               # the memory rows of the stored run, marked as such
+        old = json.loads(OUT.read_text())
+        out["memory"], out["memory_commits"] = old["memory"], old.get("memory_commits",
+                                                                      old["commits"])
+    for tree, args in ([] if time_only else TREES.items()):
         for malloc, env in (("default", {}), ("mmap threshold", MMAP)):
             for code, path in codes.items():
                 d = common.run_json([str(HERE / "memory.py")] + args, timeout=3600,
@@ -109,11 +113,12 @@ def _row(mem, tree, malloc, code):
 
 def section(res):
     c = res["commits"]
+    mc = res.get("memory_commits", c)     # (--time-only: the memory rows of an earlier run)
     mem = res["memory"]
     L = ["## 6. Memory at 10^6 members (issue #11)", "",
          f"`python benchmarks/memory_study.py --baseline DIR`: this code "
-         f"({c['current']}) and the version before this round of changes "
-         f"({c['baseline']}), side by side in one run, each measurement in its own "
+         f"({mc['current']}) and the version before this round of changes "
+         f"({mc['baseline']}), side by side in one run, each measurement in its own "
          "process.  `benchmarks/memory.py`: 3 increments of the hierarchy, "
          "`store=\"history\"`, QDLDL, the compiled kernels; peak resident set of the "
          "whole process (imports, scene, model, solve).  *mmap threshold*: "
@@ -160,7 +165,11 @@ def section(res):
                 L.append(f"| {label} | {q.get(k, float('nan')):.0f} | {p[k]:.0f} |")
     t = res.get("time", [])
     if t:
-        L += ["", "Time per Newton iteration in the same run (section 2's protocol, "
+        same = mc == c
+        L += ["", ("Time per Newton iteration in the same run" if same else
+                   f"Time per Newton iteration, run later with `--time-only` ({c['current']} "
+                   f"against {c['baseline']}, side by side in one run)")
+              + " (section 2's protocol, "
               "QDLDL, numba kernels; onset one repeat, peeling the median of three; "
               "ns per member per iteration, QDLDL's one-time ordering and symbolic "
               "analysis included, as the earlier version measured it; this version "
@@ -212,13 +221,15 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--baseline", type=Path, help="checkout of the earlier version")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--time-only", action="store_true",
+                   help="run only the time windows; keep the stored memory rows")
     a = p.parse_args()
     if a.report_only:
         res = json.loads(OUT.read_text())
     else:
         if a.baseline is None:
             p.error("--baseline DIR is needed to run (or --report-only)")
-        res = run(a.baseline)
+        res = run(a.baseline, a.time_only)
     write(res)
 
 

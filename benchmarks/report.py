@@ -125,7 +125,7 @@ def windows(sc, path):
         x = mr["per_iteration"] / N * 1e9
         goals.append((f"time per Newton iteration within 3x of the floor ({FL:g} ns/member): "
                       f"{b}, {proto} window", f"{x:.0f} ns/member at N = {g(N)} = {x / FL:.1f}x "
-                      "the floor", "met" if x <= 3 * FL else f"missed by {x / (3 * FL):.1f}x"))
+                      "the floor", "met" if x <= 3 * FL else f"missed by {x / (3 * FL):.2f}x"))
         e, el = (scaling_fit([r for r in runs if r["members"] >= n]) for n in (1e3, 8e4))
         if e is not None:
             fits.append((f"cost per iteration linear in N: {b}, {proto} window",
@@ -161,7 +161,7 @@ def windows(sc, path):
         est.update(est=f"{t * n[-1]:.0f}", est_per_it=g(t), est_N=g(N), est_its=n[-1],
                    est_path_N=g(path[-1]["members"]), est_verdict=(
                        f"not evaluated: largest size measured N = {g(N)}" if N < 5e5 else
-                       "met" if t * n[-1] < 60 else f"missed by {t * n[-1] / 60:.0f}x or more"))
+                       "met" if t * n[-1] < 60 else f"missed by {t * n[-1] / 60:.2f}x or more"))
     return dict(
         est, goals_rows=rows(goals + fits), split_rows=rows(split), phase_rows=rows(phase),
         call_rows=rows(calls), peeling_fallbacks=sum(f for _, f, _ in ratios),
