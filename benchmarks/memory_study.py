@@ -200,9 +200,12 @@ def section(res):
         if ratios:
             L += ["", "Speed-up per iteration of this code over the earlier one in this run: "
                   + ", ".join(ratios) + " (absolute times on this shared machine move by "
-                  "up to 50 % between runs; the ratios within one run hold).  Newton counts "
-                  "differ by a few per cent because the relaxation's colouring priorities "
-                  "changed (benchmarks/CHANGELOG.md)."]
+                  "up to 50 % between runs; the ratios within one run hold)."
+                  + ("" if all(len({r["iterations"] for r in t if r["window"] == w}) == 1
+                               for w in ("onset", "peeling")) else
+                     "  Newton counts differ between the versions (round-off and the "
+                     "relaxation's colouring priorities move the cascade's count by a few "
+                     "per cent: benchmarks/CHANGELOG.md).")]
     return "\n".join(L)
 
 
