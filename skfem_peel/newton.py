@@ -117,8 +117,10 @@ def _moved_energies(problem, it, ev, E):
     W, A = it._energies[0].copy(), it._energies[1].copy()
     ms = ev.ms
     sub = ms.require_geometry()
-    l_star = sub.l0[E] + np.where(problem.peel_of[E] >= 0,
-                                  ev.l_p[np.maximum(problem.peel_of[E], 0)], 0.0)
+    pe = problem.peel_of[E]
+    peeling = pe >= 0
+    l_star = sub.l0[E].copy()
+    l_star[peeling] += ev.l_p[pe[peeling]]            # eq. 11
     lam = ms.l[E] / l_star
     if sub.off is not None:
         lam[sub.off[E]] = 1.0
@@ -126,8 +128,7 @@ def _moved_energies(problem, it, ev, E):
         w = 0.5 * problem.EA[E] * l_star * np.log(lam) ** 2
     w[ms.slack[E]] = 0.0
     W[E] = w
-    ip = problem.peel_of[E]
-    ip = ip[ip >= 0]
+    ip = pe[peeling]
     if ip.size:
         A[ip] = problem.model.adhesion.energy_of(ip, ev.l_p[ip])
     return W, A

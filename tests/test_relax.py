@@ -80,6 +80,34 @@ def test_relaxation_changes_the_cost_not_the_result(formulation, monkeypatch):
     np.testing.assert_allclose(a.peel_length, b.peel_length, atol=1e-6)
 
 
+def test_moved_members_of_a_tree_without_fronts(monkeypatch):
+    """The same for an elastic tree (leaves fixed: no peeling member at all)."""
+    pytest.importorskip("numba")
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
+    scene, _ = hierarchy(levels=3, branching=3, leaves="fixed")
+    m = scene.compile()
+    assert m.npeel == 0
+    pb = Problem(m, "consistent", tension_only="slack")
+    x = m.X.copy()
+    pb.place_prescribed(x, 0.3 * m.t_end)
+    det = np.zeros(0, bool)
+    ev = pb.evaluate(x, np.zeros(0), det)
+    hot = pb.free_nodes[:5]
+    x1 = x.copy()
+    Relaxation(pb).relax(x1, np.zeros(0), det, ev.l_p, hot)
+    assert np.any(x1 != x)
+    new, E = Relaxation(pb).moved(ev, x, x1, hot, np.zeros(0), det)
+    full = pb.evaluate(x1.copy(), np.zeros(0), det)
+    F = np.abs(full.ms.N).max()
+    np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
+    from skfem_peel.iterate import Iterate
+    it = Iterate(x, ev, ev.g, ev.g, 0.0, np.zeros(0, np.int64))
+    it.W
+    W, A = newton._moved_energies(pb, it, new, E)
+    np.testing.assert_allclose(W, pb.energy(full)[0], rtol=1e-10, atol=1e-14 * F)
+    assert A.size == 0
+
+
 @pytest.mark.parametrize("formulation", ["consistent", "paper"])
 def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypatch):
     """After a relaxation the iterate is made from the last one by evaluating
