@@ -96,42 +96,17 @@ def _relax(problem, state, it, stats, residual):
     x = it.x.copy()
     rel = problem._relaxation
     stats.local += rel.relax(x, state.l_p, state.detached, it.ev.l_p, hot, residual=residual)
-    patch = rel.moved(it.ev, it.x, x, hot, state.l_p, state.detached)
+    patch = rel.moved(it.ev, x, hot, state.l_p, state.detached, it._energies)
     if patch is None:
         new = iterate(problem, state, x, stats, l_p0=it.ev.l_p)
     else:                     # only the members of the moved junctions evaluated again
-        new, E = patch
-        stats.local += E.size
-        new = Iterate(x, new, new.g, new.g, float(np.linalg.norm(new.g)),
-                      np.zeros(0, np.int64), _energies=_moved_energies(problem, it, new, E))
+        ev, n_members, energies = patch
+        stats.local += n_members
+        new = Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)),
+                      np.zeros(0, np.int64), _energies=energies)
     if new.finite() and (new.norm < it.norm if residual else it.energy_change(new) <= 0):
         return new
     return it
-
-
-def _moved_energies(problem, it, ev, E):
-    """The energies of ``ev`` (members ``E`` evaluated again) from those of
-    ``it``, if it has them."""
-    if it._energies is None:
-        return None
-    W, A = it._energies[0].copy(), it._energies[1].copy()
-    ms = ev.ms
-    sub = ms.require_geometry()
-    pe = problem.peel_of[E]
-    peeling = pe >= 0
-    l_star = sub.l0[E].copy()
-    l_star[peeling] += ev.l_p[pe[peeling]]            # eq. 11
-    lam = ms.l[E] / l_star
-    if sub.off is not None:
-        lam[sub.off[E]] = 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        w = 0.5 * problem.EA[E] * l_star * np.log(lam) ** 2
-    w[ms.slack[E]] = 0.0
-    W[E] = w
-    ip = pe[peeling]
-    if ip.size:
-        A[ip] = problem.model.adhesion.energy_of(ip, ev.l_p[ip])
-    return W, A
 
 
 # -- the iteration -----------------------------------------------------------------

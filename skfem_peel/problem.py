@@ -428,8 +428,7 @@ class Problem:
         0 and never decreases, eq. 16)."""
         if self._EA_l0 is None:
             self._EA_l0 = float(np.linalg.norm(self.EA / self.model.l0))
-        N = ev.ms.N
-        return EPS * np.sqrt(2.0) * (float(np.sqrt(np.dot(N, N)))
+        return EPS * np.sqrt(2.0) * (float(np.linalg.norm(ev.ms.N))
                                      + self._EA_l0 * float(np.max(np.abs(x))))
 
     def roundoff(self, x: np.ndarray, ev: Evaluation) -> float:

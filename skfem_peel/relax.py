@@ -145,14 +145,17 @@ class Relaxation:
         np.add.at(H, own, k.reshape(9, -1).T)
         return Wn, g, H.reshape(-1, 3, 3)
 
-    def moved(self, ev, x_old, x, nodes, l_p_n, detached):
-        """The evaluation at ``x``, which differs from ``x_old`` (evaluated
-        as ``ev``) only at the free ``nodes``, made from ``ev`` by evaluating
+    def moved(self, ev, x, nodes, l_p_n, detached, energies=None):
+        """The evaluation at ``x``, which differs from the positions of
+        ``ev`` only at the free ``nodes``, made from ``ev`` by evaluating
         again only the members of those nodes (their return map, forces and
         the residual's change at their ends); moves their fronts in ``x``.
-        Returns ``(evaluation, members)`` or None where a full evaluation is
-        needed (the NumPy evaluation, which keeps whole member states;
-        substrate contact; or when the members are a large part of all)."""
+        ``energies``: ``ev``'s ``(W, A)`` (member and adhesion energies), if
+        known, patched the same way.  Returns ``(evaluation, number of
+        members evaluated, energies or None)``, or None where a full
+        evaluation is needed (the NumPy evaluation, which keeps whole member
+        states; substrate contact; or when the members are a large part of
+        all)."""
         from .problem import Evaluation           # (problem imports this module)
         pb = self.problem
         m = pb.model
@@ -202,7 +205,13 @@ class Relaxation:
                                                            slack, geometry),
                          None, pb, detached)
         out.g = g
-        return out, E
+        if energies is not None:
+            W, A = energies[0].copy(), energies[1].copy()
+            W[E] = new.energy(pb.EA[E])
+            if ip.size:
+                A[ip] = m.adhesion.energy_of(ip, l_p[ip])
+            energies = (W, A)
+        return out, E.size, energies
 
     def relax(self, x, l_p_n, detached, l_p, nodes, iterations=3, tol=0.0,
               residual=False):

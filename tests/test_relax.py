@@ -96,14 +96,10 @@ def test_moved_members_of_a_tree_without_fronts(monkeypatch):
     x1 = x.copy()
     Relaxation(pb).relax(x1, np.zeros(0), det, ev.l_p, hot)
     assert np.any(x1 != x)
-    new, E = Relaxation(pb).moved(ev, x, x1, hot, np.zeros(0), det)
+    new, _, (W, A) = Relaxation(pb).moved(ev, x1, hot, np.zeros(0), det, pb.energy(ev))
     full = pb.evaluate(x1.copy(), np.zeros(0), det)
     F = np.abs(full.ms.N).max()
     np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
-    from skfem_peel.iterate import Iterate
-    it = Iterate(x, ev, ev.g, ev.g, 0.0, np.zeros(0, np.int64))
-    it.W
-    W, A = newton._moved_energies(pb, it, new, E)
     np.testing.assert_allclose(W, pb.energy(full)[0], rtol=1e-10, atol=1e-14 * F)
     assert A.size == 0
 
@@ -134,7 +130,7 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypa
     x1 = x.copy()
     rel.relax(x1, lp_n, det, ev.l_p, hot)
     assert np.any(x1 != x)
-    new, E = rel.moved(ev, x, x1, hot, lp_n, det)
+    new, _, (W, A) = rel.moved(ev, x1, hot, lp_n, det, pb.energy(ev))
     full = pb.evaluate(x1.copy(), lp_n, det, ev.l_p)
     F = np.abs(full.ms.N).max()
     np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
@@ -145,10 +141,6 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypa
     assert np.array_equal(new.moving, full.moving) and np.array_equal(new.ms.slack,
                                                                       full.ms.slack)
     # the energies, patched from the last iterate's
-    from skfem_peel.iterate import Iterate
-    it = Iterate(x, ev, ev.g, ev.g, 0.0, np.zeros(0, np.int64))
-    it.W
-    W, A = newton._moved_energies(pb, it, new, E)
     W_full, A_full = pb.energy(full)
     np.testing.assert_allclose(W, W_full, rtol=1e-10, atol=1e-14 * F)
     np.testing.assert_allclose(A, A_full, rtol=1e-10, atol=1e-16)
