@@ -85,8 +85,25 @@ def _unit(nv, e, a, b, l_e, n, x, lean):  # pragma: no cover - compiled
         nv[i] = (x[i, b] - x[i, a]) / l_e if lean else n[i, e]
 
 
+@_inline
+def _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor):  # pragma: no cover - compiled
+    """The 3x3 block ``k`` (flattened) of member ``e`` (eqs. 23-25: axial
+    stiffness along ``n``, geometric stiffness across it, both floored at
+    ``N_floor / l``)."""
+    _unit(nv, e, a, b, l[e], n, x, lean)
+    floor = N_floor / l[e]
+    geo = max(N[e] / l[e], floor)
+    ax = max(dN_dl[e], floor)
+    for i in range(3):
+        for j in range(3):
+            k[3 * i + j] = (ax - geo) * nv[i] * nv[j]
+    k[0] += geo
+    k[4] += geo
+    k[8] += geo
+
+
 @_jit
-def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, internal, nfn,
+def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn,
                     src):  # pragma: no cover - compiled
     """The sources of the tangent (diagonal blocks: the sum of ``k`` over the
     elements at each free node; then ``-k`` of the elements between two free
@@ -94,40 +111,78 @@ def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, internal, nf
     src[:9 * nfn] = 0.0
     k = np.empty(9)
     nv = np.empty(3)
+    off = 9 * nfn
+    p = 0                                # internal elements come in element order
     for e in range(t0.size):
         a, b = t0[e], t1[e]
         fa, fb = fpos[a], fpos[b]
         if fa < 0 and fb < 0:
             continue
-        _unit(nv, e, a, b, l[e], n, x, lean)
-        floor = N_floor / l[e]
-        geo = max(N[e] / l[e], floor)
-        ax = max(dN_dl[e], floor)
-        for i in range(3):
-            for j in range(3):
-                k[3 * i + j] = (ax - geo) * nv[i] * nv[j]
-        k[0] += geo
-        k[4] += geo
-        k[8] += geo
+        _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor)
         if fa >= 0:
             for q in range(9):
                 src[9 * fa + q] += k[q]
         if fb >= 0:
             for q in range(9):
                 src[9 * fb + q] += k[q]
+        if fa >= 0 and fb >= 0:
+            for q in range(9):
+                src[off + 9 * p + q] = -k[q]
+            p += 1
+
+
+@_jit
+def tangent_lower(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn, slot,
+                  data):  # pragma: no cover - compiled
+    """The upper triangle of the tangent in CSC order written directly: the
+    entry of source ``q`` (the layout of :func:`tangent_sources`) goes to
+    ``data[slot[q]]`` (``slot`` -1: not in the triangle), so that the sources
+    are never stored and never gathered."""
+    for q in range(9 * nfn):             # the diagonal blocks are sums
+        s = slot[q]
+        if s >= 0:
+            data[s] = 0.0
+    k = np.empty(9)
+    nv = np.empty(3)
     off = 9 * nfn
-    for p in range(internal.size):
-        e = internal[p]
-        _unit(nv, e, t0[e], t1[e], l[e], n, x, lean)
-        floor = N_floor / l[e]
-        geo = max(N[e] / l[e], floor)
-        ax = max(dN_dl[e], floor)
-        for i in range(3):
-            for j in range(3):
-                v = (ax - geo) * nv[i] * nv[j]
-                if i == j:
-                    v += geo
-                src[off + 9 * p + 3 * i + j] = -v
+    p = 0
+    for e in range(t0.size):
+        a, b = t0[e], t1[e]
+        fa, fb = fpos[a], fpos[b]
+        if fa < 0 and fb < 0:
+            continue
+        _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor)
+        if fa >= 0:
+            for q in range(9):
+                s = slot[9 * fa + q]
+                if s >= 0:
+                    data[s] += k[q]
+        if fb >= 0:
+            for q in range(9):
+                s = slot[9 * fb + q]
+                if s >= 0:
+                    data[s] += k[q]
+        if fa >= 0 and fb >= 0:
+            for q in range(9):
+                s = slot[off + 9 * p + q]
+                if s >= 0:
+                    data[s] = -k[q]
+            p += 1
+
+
+@_inline
+def _criterion(lam, c, ea, jb, paper):  # pragma: no cover - compiled
+    """phi (eq. 15 or the consistent form) and its partials in lambda_e and c."""
+    eps = np.log(lam)
+    if paper:
+        phi = ea * (eps * (lam - c) - 0.5 * eps * eps * c) - jb
+        f_lam = ea * (1.0 + eps) * (1.0 - c / lam)
+        f_c = -ea * (eps + 0.5 * eps * eps)
+    else:
+        phi = ea * (eps * (1.0 - c / lam) - 0.5 * eps * eps) - jb
+        f_lam = ea / lam * (1.0 - eps) * (1.0 - c / lam)
+        f_c = -ea * eps / lam
+    return phi, f_lam, f_c
 
 
 @_inline
@@ -142,17 +197,64 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
     c = (np0 * d0 + np1 * d1 + np2 * d2) / ln
     ls = l0 + lp                                                # eq. 11
     lam = ln / ls
-    eps = np.log(lam)
-    if paper:
-        phi = ea * (eps * (lam - c) - 0.5 * eps * eps * c) - jb
-        f_lam = ea * (1.0 + eps) * (1.0 - c / lam)
-        f_c = -ea * (eps + 0.5 * eps * eps)
-    else:
-        phi = ea * (eps * (1.0 - c / lam) - 0.5 * eps * eps) - jb
-        f_lam = ea / lam * (1.0 - eps) * (1.0 - c / lam)
-        f_c = -ea * eps / lam
+    phi, f_lam, f_c = _criterion(lam, c, ea, jb, paper)
     g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln      # eq. 21 (uniform J)
     return phi, g, lam
+
+
+@_jit
+def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper,
+                    out):  # pragma: no cover - compiled
+    """:func:`skfem_peel.truss.peel_tangent_correction` member by member:
+    ``out[k, 3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26)."""
+    d = np.empty(3)
+    q = np.empty(3)
+    for k in range(l_p.size):
+        lp = l_p[k]
+        for i in range(3):
+            d[i] = X_e[i, k] + lp * n_p[i, k] - x_s[i, k]         # eq. 8
+        ln = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        c = (n_p[0, k] * d[0] + n_p[1, k] * d[1] + n_p[2, k] * d[2]) / ln
+        ls = l0[k] + lp                                         # eq. 11
+        lam = ln / ls
+        ea = EA[k]
+        eps = np.log(lam)
+        N = ea * eps / lam
+        dN_dlam = ea * (1.0 - eps) / (lam * lam)
+        _, f_lam, f_c = _criterion(lam, c, ea, Jb[k], paper)
+        g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln - dJb[k]
+        for i in range(3):
+            d[i] /= ln                                          # n
+            q[i] = n_p[i, k] - c * d[i]                         # (I - n n^T) n_p
+        for i in range(3):
+            dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
+            for j in range(3):
+                dlp = (f_lam / ls * d[j] + f_c / ln * q[j]) / g   # eq. 26
+                out[k, 3 * i + j] = dr * dlp
+
+
+@_jit
+def node_sums(fp, blocks, nfn, rows, sums):  # pragma: no cover - compiled
+    """Sum the rows of ``blocks`` (m, 9) per free node ``fp`` (-1: skipped):
+    the distinct nodes into ``rows`` (first-seen order), their sums into
+    ``sums``; returns how many."""
+    row_of = np.full(nfn, -1, dtype=np.int64)
+    k = 0
+    for i in range(fp.size):
+        f = fp[i]
+        if f < 0:
+            continue
+        r = row_of[f]
+        if r < 0:
+            r = k
+            row_of[f] = k
+            rows[k] = f
+            for q in range(9):
+                sums[k, q] = 0.0
+            k += 1
+        for q in range(9):
+            sums[r, q] += blocks[i, q]
+    return k
 
 
 @_inline
@@ -245,3 +347,22 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
             R[0, fa] -= f0
             R[1, fa] -= f1
             R[2, fa] -= f2
+
+
+@_jit
+def sym_matvec(indptr, indices, data, v, y):  # pragma: no cover - compiled
+    """``y = (U + U^T - diag(U)) v`` for the upper triangle ``U`` in CSC
+    form: the symmetric matrix's product in one pass over the triangle."""
+    y[:] = 0.0
+    for j in range(v.size):
+        vj = v[j]
+        acc = 0.0
+        for k in range(indptr[j], indptr[j + 1]):
+            i = indices[k]
+            a = data[k]
+            if i == j:
+                acc += a * vj
+            else:
+                y[i] += a * vj
+                acc += a * v[i]
+        y[j] += acc

@@ -104,8 +104,12 @@ class Pattern:
             self.lower_indptr = np.concatenate(
                 ([0], np.cumsum(np.bincount(r[low], minlength=n)))).astype(
                     _index(self.nnz + 1))
-            self.lower_perm = srcs[low] if self.direct else None
+            self.nnz_lower = int(self.lower_indices.size)
+            self._lower_perm = srcs[low] if self.direct else None
             self.lower_gather = None if self.direct else gather[np.nonzero(low)[0]]
+            self.lower_slot = self._slots(it) if self.direct else None
+            if self.lower_slot is not None and fast.enabled(t.shape[1]) and not full:
+                self._lower_perm = None           # rebuilt from lower_slot if needed
         self.has_full = bool(full)
         if full:
             self.indices = c.astype(it)
@@ -124,6 +128,31 @@ class Pattern:
         # compiled evaluation's forces): the residual is one take
         fs = _index(3 * nfn + 1)
         self.free_slots = (dof_comp.astype(fs) * nfn + fpos[dof_node].astype(fs))
+
+    def _slots(self, it):
+        """Position in the triangle's data of every source (-1: not in the
+        triangle), when each source has at most one (else None: the triangle
+        is gathered): what lets the compiled kernel write the triangle
+        directly (:meth:`assemble_state`)."""
+        perm = self._lower_perm
+        slot = np.full(self.nsrc, -1, dtype=it)
+        slot[perm] = np.arange(perm.size, dtype=it)
+        return slot if np.count_nonzero(slot >= 0) == perm.size else None
+
+    @property
+    def lower_perm(self):
+        """Source of every entry of the triangle's data (direct patterns)."""
+        if self._lower_perm is None and self.lower_slot is not None:
+            ok = np.nonzero(self.lower_slot >= 0)[0]
+            perm = np.empty(self.nnz_lower, dtype=self.lower_slot.dtype)
+            perm[self.lower_slot[ok]] = ok
+            self._lower_perm = perm
+        return self._lower_perm
+
+    def node_slots(self, rows):
+        """Triangle data positions (k, 9) of the diagonal blocks of the free
+        nodes ``rows`` (-1: an entry above the diagonal or of a prescribed DOF)."""
+        return self.lower_slot[9 * np.asarray(rows)[:, None] + np.arange(9)]
 
     @property
     def incidence(self):
@@ -189,6 +218,12 @@ class Pattern:
         ``fast`` extra: the blocks are never stored)."""
         if not fast.enabled(self.t0.size):
             return self.assemble(tangent_blocks(ms, N_floor), ss_extra, start_nodes, symmetric)
+        if self.lower_slot is not None and not self.has_full:
+            # QDLDL's triangle written directly (no sources, no gather)
+            data = np.empty(self.nnz_lower)
+            fast.tangent_lower(ms, N_floor, self, data)
+            return Tangent.from_upper(self, data, symmetric,
+                                      self._node_blocks(ss_extra, start_nodes, symmetric))
         src = np.empty(self.nsrc)
         fast.tangent_sources(ms, N_floor, self, src)
         rows = self._add_node_blocks(src, ss_extra, start_nodes)
@@ -208,6 +243,26 @@ class Pattern:
                          shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
         diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
         return np.unique(fp[ok])
+
+    def _node_blocks(self, ss_extra, start_nodes, symmetric):
+        """The blocks ``ss_extra`` (3, 3, m) summed per free node of
+        ``start_nodes``: ``(rows, symmetric part, antisymmetric part)`` (the
+        blocks themselves and None for a ``symmetric`` tangent; None when
+        there are none)."""
+        if ss_extra is None or start_nodes is None or not len(start_nodes):
+            return None
+        fp = self.fpos[start_nodes]
+        blocks = ss_extra.reshape(9, -1).T                     # (m, 9)
+        if fast.enabled(fp.size):
+            rows, b = fast.node_sums(fp, blocks, self.nfn)
+        else:
+            ok = np.nonzero(fp >= 0)[0]
+            rows, inv = np.unique(fp[ok], return_inverse=True)
+            b = np.zeros((rows.size, 9))
+            np.add.at(b, inv, blocks[ok])                      # repeated nodes summed
+        if symmetric:
+            return rows, b, None
+        return rows, 0.5 * (b + b[:, _T9]), 0.5 * (b - b[:, _T9])
 
     def matrix(self, k, ss_extra=None, start_nodes=None):
         """The full CSR matrix of :meth:`assemble` (``start_nodes``: the nodes
@@ -260,6 +315,26 @@ class Tangent:
         del a, dc
         d[rows] -= blocks                                 # (d + d^T) / 2 there
         self._asym = (rows, blocks)
+
+    @classmethod
+    def from_upper(cls, pattern, data, symmetric, node_blocks=None):
+        """The tangent whose upper triangle (CSC, the pattern's
+        ``lower_slot`` order) holds ``data``, plus the blocks of
+        :meth:`Pattern._node_blocks` (their symmetric parts added to
+        ``data``, their antisymmetric parts kept aside): it has no sources."""
+        new = cls(pattern, None, symmetric)
+        new._asym = (np.zeros(0, np.int64), np.zeros((0, 9)))
+        if node_blocks is not None:
+            rows, sym, asym = node_blocks
+            slots = pattern.node_slots(rows)
+            ok = slots >= 0
+            data[slots[ok]] += sym[ok]                 # distinct nodes: distinct slots
+            if asym is not None:
+                nz = np.nonzero(np.any(asym != 0.0, axis=1))[0]
+                new._asym = (rows[nz], asym[nz])
+        new._upper = csc_matrix((data, pattern.lower_indices, pattern.lower_indptr),
+                                shape=new.shape)
+        return new
 
     def _derived(self, src):
         new = Tangent(self.pattern, src, self.symmetric, self._rows)
@@ -323,7 +398,15 @@ class Tangent:
     def with_node_blocks(self, nodes, blocks):
         """``K`` plus the symmetric 3x3 ``blocks`` (3, 3, k) on the diagonal
         blocks of ``nodes`` (k,) (entries of prescribed DOFs are dropped)."""
-        assert self.src is not None, "node blocks are added before the factorization"
+        if self.src is None:                   # the triangle: add its entries
+            assert self.pattern.lower_slot is not None, "node blocks before the factorization"
+            fp = self.pattern.fpos[nodes]
+            new = self._derived(None)
+            new._upper = U = self._upper.copy()
+            slots = self.pattern.node_slots(fp)
+            ok = slots >= 0
+            np.add.at(U.data, slots[ok], blocks.reshape(9, -1).T[ok])
+            return new
         src = self.src.copy()
         d = src[:9 * self.pattern.nfn].reshape(self.pattern.nfn, 9)
         np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
@@ -332,11 +415,14 @@ class Tangent:
     def __matmul__(self, v):
         if self._full is None and np.ndim(v) == 1:
             U = self.upper                  # symmetric part: U + U^T - diag(U)
-            if self._diag is None:          # (GMRES multiplies several times)
-                self._diag = self.diagonal()
-            y = U @ v
-            y += U.T @ v
-            y -= self._diag * v
+            if fast.enabled(self.pattern.t0.size):
+                y = fast.sym_matvec(U, v)
+            else:
+                if self._diag is None:      # (GMRES multiplies several times)
+                    self._diag = self.diagonal()
+                y = U @ v
+                y += U.T @ v
+                y -= self._diag * v
             if self._asym is not None and len(self._asym[0]):
                 self.pattern.node_block_product(*self._asym, v, out=y)   # antisymmetric part
             return y

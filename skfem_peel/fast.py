@@ -97,19 +97,58 @@ def internal_forces_x(N, l, x, t0, t1, nnodes):
     return R
 
 
-def tangent_sources(ms, N_floor, pattern, src):
-    """Fill the sources of :meth:`skfem_peel.assembly.Pattern.assemble`
-    (diagonal blocks, then the off-diagonal ones) from the member state, in
-    one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
-    never stored."""
+def _tangent_args(ms, N_floor, pattern):
     none = np.empty((3, 0))
     if ms.lean:                          # unit vectors from the positions
         n, x = none, ms.geometry.x
     else:
         n, x = np.ascontiguousarray(ms.n), none
-    _kernels().tangent_sources(ms.N, ms.dN_dl, ms.l, n, x, ms.lean, float(N_floor),
-                               pattern.t0, pattern.t1, pattern.fpos, pattern.internal,
-                               pattern.nfn, src)
+    return (ms.N, ms.dN_dl, ms.l, n, x, ms.lean, float(N_floor), pattern.t0, pattern.t1,
+            pattern.fpos, pattern.nfn)
+
+
+def tangent_sources(ms, N_floor, pattern, src):
+    """Fill the sources of :meth:`skfem_peel.assembly.Pattern.assemble`
+    (diagonal blocks, then the off-diagonal ones) from the member state, in
+    one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
+    never stored."""
+    _kernels().tangent_sources(*_tangent_args(ms, N_floor, pattern), src)
+
+
+def tangent_lower(ms, N_floor, pattern, data):
+    """Fill ``data``, the values of the upper triangle QDLDL factors (CSC
+    order, :attr:`skfem_peel.assembly.Pattern.lower_slot`), from the member
+    state in one pass: neither the blocks nor the sources are stored."""
+    _kernels().tangent_lower(*_tangent_args(ms, N_floor, pattern), pattern.lower_slot, data)
+
+
+def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper):
+    """:func:`skfem_peel.truss.peel_tangent_correction` of every member
+    given, compiled: ``(3, 3, m)`` (a view of an ``(m, 9)`` array)."""
+    m = l_p.size
+    out = np.empty((m, 9))
+    c = np.ascontiguousarray
+    _kernels().peel_correction(c(x_s, dtype=float), c(X_e, dtype=float), c(n_p, dtype=float),
+                               c(l0, dtype=float), c(l_p, dtype=float), c(EA, dtype=float),
+                               c(Jb, dtype=float), c(dJb, dtype=float), bool(paper), out)
+    return out.T.reshape(3, 3, m)
+
+
+def node_sums(fp, blocks, nfn):
+    """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
+    skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""
+    rows = np.empty(fp.size, dtype=np.int64)
+    sums = np.empty((fp.size, 9))
+    k = _kernels().node_sums(fp, blocks, nfn, rows, sums)
+    return rows[:k], sums[:k]
+
+
+def sym_matvec(U, v):
+    """``(U + U^T - diag(U)) v`` for the CSC upper triangle ``U`` of a
+    symmetric matrix, compiled (one pass; scipy makes two and a diagonal)."""
+    y = np.empty(v.size)
+    _kernels().sym_matvec(U.indptr, U.indices, U.data, np.ascontiguousarray(v, dtype=float), y)
+    return y
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol, maxiter):

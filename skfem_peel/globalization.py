@@ -42,6 +42,11 @@ MAX_CORRECTIONS = 1
 WATCHDOG = False
 #: Whether a rejected full step is tried with its second-order correction.
 SOC = True
+#: Relative accuracy of the chord solves with the last factorization (the
+#: natural monotonicity test's simplified correction, the second-order
+#: correction) when that solve was iterative (GMRES): they steer the step,
+#: they are not the step, so three digits do.
+CHORD_RTOL = 1e-3
 
 
 class Energy:
@@ -184,7 +189,7 @@ class Natural(Residual):
     def accepts(self, it, trial, step, dec, alpha) -> bool:
         if trial.norm <= (1.0 - SIGMA * alpha) * it.norm:
             return True                       # the residual falls: no doubt
-        bar = self.problem.linear.resolve(-trial.r)
+        bar = self.problem.linear.resolve(-trial.r, rtol=CHORD_RTOL)
         if bar is None:
             self.bar = None
             return False
@@ -304,7 +309,7 @@ def _second_order_correction(problem, state, it, trial, du, taut, stats):
     (:meth:`Problem.second_order_forces`), the Maratos effect of a linear step
     through a curved constraint (Fletcher's second-order correction)."""
     f2 = problem.second_order_forces(it.ev, du, taut)
-    dc = problem.linear.resolve(-f2)
+    dc = problem.linear.resolve(-f2, rtol=CHORD_RTOL)
     if dc is None:
         return None
     stats.second_order += 1

@@ -81,7 +81,7 @@ class LinearSolver:
             self.fallbacks += 1
         self.factorizations += 1
         du, lu = _superlu(T.full, rhs)
-        self._last = lu.solve
+        self._last = _exact(lu.solve)
         return du
 
     def solve_spd(self, K, rhs):
@@ -100,11 +100,11 @@ class LinearSolver:
         self._last = None
         if self.backend == "qdldl":
             if self._factor(T):
-                self._last = self._qd.solve
+                self._last = _exact(self._qd.solve)
                 return self._qd.solve(rhs), True
             return None, False
         du, lu = _superlu(T.full, rhs)
-        self._last = lu.solve
+        self._last = _exact(lu.solve)
         return du, None
 
     def release(self) -> None:
@@ -114,13 +114,15 @@ class LinearSolver:
         symbolic analysis serves the next factorization)."""
         self._last = None
 
-    def resolve(self, rhs):
+    def resolve(self, rhs, rtol=None):
         """Solve with the factorization of the last :meth:`solve_spd` or
         :meth:`solve` again (a chord step: no new factorization); None when
-        there is none."""
+        there is none.  ``rtol``: the relative accuracy the caller needs
+        when the last solve was iterative (GMRES: never tighter than that
+        solve's; a direct solve is exact whatever it is)."""
         if self._last is None:
             return None
-        du = self._last(rhs)
+        du = self._last(rhs, rtol)
         return du if np.all(np.isfinite(du)) else None
 
     def _factor(self, T, pivots=True):
@@ -159,7 +161,7 @@ class LinearSolver:
             return None                 # a zero pivot or a structurally singular matrix
         if T.symmetric:
             du = self._qd.solve(rhs)
-            self._last = self._qd.solve
+            self._last = _exact(self._qd.solve)
         else:
             from scipy.sparse.linalg import LinearOperator, gmres
 
@@ -169,13 +171,19 @@ class LinearSolver:
                              maxiter=GMRES_CYCLES)
             if info != 0:
                 return None
-            self._last = lambda b: gmres(A, b, M=prec, rtol=rtol, atol=0.0,
-                                         restart=GMRES_RESTART, maxiter=GMRES_CYCLES)[0]
+            self._last = lambda b, tol=None: gmres(
+                A, b, M=prec, rtol=rtol if tol is None else max(tol, rtol), atol=0.0,
+                restart=GMRES_RESTART, maxiter=GMRES_CYCLES)[0]
         res = np.linalg.norm(T @ du - rhs)
         if not np.isfinite(res) or res > max(10 * rtol, 1e-10) * max(np.linalg.norm(rhs),
                                                                     1e-300):
             return None
         return du
+
+
+def _exact(solve):
+    """A direct solve as a chord solve (the accuracy asked for is moot)."""
+    return lambda b, tol=None: solve(b)
 
 
 class _Matrix:

@@ -86,7 +86,7 @@ def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
-               rtol=1e-13, maxiter=100, tension_only=False, l_p0=None):
+               rtol=1e-13, maxiter=100, tension_only=False, l_p0=None, compiled=None):
     """Peel lengths for junctions at ``x_s`` (eqs. 17-22), all members at once.
 
     ``members`` are the indices (into the adhesion data) of the members in the
@@ -101,13 +101,20 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     patterned substrate a front that reaches a jump to stronger adhesion stays
     pinned there (``phi`` has no root, it changes sign across the jump).
 
+    ``compiled``: whether the compiled kernel may serve (uniform substrates;
+    None: by the size of ``l_p_n``, :func:`skfem_peel.fast.enabled`; a caller
+    that maps small subsets of a large model says so, since a compiled call
+    costs far less than the NumPy path's per-call overhead).
+
     Returns ``l_p``, ``active`` (trial ``phi > 0``), ``moving`` (active and
     not pinned: ``l_p`` follows the junction smoothly, eq. 26 applies) and the
     trial ``phi``.
     """
     Jb_n, _ = adhesion.Jb(members, l_p_n)
+    if compiled is None:
+        compiled = fast.enabled(l_p_n.size)
     if (not adhesion.any_profile and phi_fn in (phi_paper, phi_consistent)
-            and fast.enabled(l_p_n.size)):                     # the same, compiled
+            and compiled):                                     # the same, compiled
         return fast.return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb_n, phi_fn is phi_paper,
                                tension_only, l_p0, rtol, maxiter)
     l, _, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p_n)

@@ -13,6 +13,7 @@ convergence, only save it iterations.
 """
 import numpy as np
 
+from . import fast
 from .truss import Geometry, MemberState, frozen, member_state, peel_tangent_correction, \
     tangent_blocks
 from .peel import return_map
@@ -49,6 +50,12 @@ class Relaxation:
         # free components of every node (fixed ones are not moved)
         self.free_mask = np.zeros((3, m.nnodes), bool)
         self.free_mask[problem.free_comp, problem.free_node] = True
+
+    @property
+    def compiled(self) -> bool:
+        """Whether the return maps of the local states are compiled: by the
+        size of the model, not of the subset (see :func:`skfem_peel.peel.return_map`)."""
+        return fast.enabled(self.problem.model.nelems)
 
     def colouring(self, nodes: np.ndarray) -> list:
         """Independent-set colouring of ``nodes`` (sorted, no repeats) in the
@@ -104,7 +111,8 @@ class Relaxation:
                 lp, act, mov, _ = return_map(
                     np.take(x, m.t[0, E[is_p][live]], axis=1), m.X_e[:, ipl], m.n_p[:, ipl],
                     pb.l0_p[ipl], l_p_n[ipl], pb.EA_p[ipl], m.adhesion, ipl, pb.phi_fn,
-                    tension_only=True, l_p0=None if l_p0 is None else l_p0[ipl])
+                    tension_only=True, l_p0=None if l_p0 is None else l_p0[ipl],
+                    compiled=self.compiled)
                 where = np.nonzero(is_p)[0][live]
                 lp_e[where] = lp
                 moving[where] = mov

@@ -23,7 +23,7 @@ from typing import Optional, Union
 import numpy as np
 
 from . import fast
-from .peel import front_kinematics
+from .peel import front_kinematics, phi_consistent, phi_paper
 
 EYE = np.eye(3)[:, :, None]
 
@@ -250,6 +250,9 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active)
     if idx.size == 0:
         return np.zeros((3, 3, 0))
     sl = (slice(None), idx)
+    if phi_fn in (phi_paper, phi_consistent) and fast.enabled(idx.size):   # compiled
+        return fast.peel_correction(x_s[sl], X_e[sl], n_p[sl], l0[idx], l_p[idx], EA[idx],
+                                    Jb[idx], dJb[idx], phi_fn is phi_paper)
     l, n, c, l_star, lam_e = front_kinematics(x_s[sl], X_e[sl], n_p[sl],
                                               l0[idx], l_p[idx])
     ea = EA[idx]

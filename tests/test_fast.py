@@ -75,6 +75,46 @@ def test_tangent_assembly_matches_numpy(seed, kernel):
     np.testing.assert_allclose(got_x, ref_x, rtol=1e-13, atol=1e-14 * np.abs(ref_x).max())
 
 
+@pytest.mark.parametrize("seed", range(3))
+def test_triangle_written_directly_matches_numpy(seed, kernel):
+    """QDLDL's pattern (no full CSR): the compiled kernel writes the upper
+    triangle itself.  The tangent, its triangle, diagonal, shift and contact
+    blocks are those of the NumPy reference; with the paper's non-symmetric
+    peel-front blocks (two on one node) the antisymmetric part is kept aside."""
+    from skfem_peel.assembly import Tangent
+    m, x, lp, off, ms = _reference(seed, kernel)
+    pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size, full=False)
+    assert pat.lower_slot is not None
+    floor = 1e-3 * float((m.E * m.A).min())
+    rng = np.random.default_rng(seed)
+    extra = rng.normal(size=(3, 3, 5))
+    nodes = m.t[0, m.peel_elem[[0, 1, 2, 3, 3]]]              # one node twice
+    ref_pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size)
+    shift = rng.uniform(0.5, 2.0, ref_pat.n)
+    hold = rng.normal(size=(3, 3, 2))
+    hold = hold + hold.transpose(1, 0, 2)
+    hold_nodes = np.unique(m.t[1, :2])
+    for sym in (True, False):
+        ss = 0.5 * (extra + extra.transpose(1, 0, 2)) if sym else extra
+        kernel("numpy")
+        ref = ref_pat.assemble(tangent_blocks(ms, floor), ss, nodes, sym)
+        K = ref.full.toarray()
+        kernel("numba")
+        got = pat.assemble_state(ms, floor, ss, nodes, sym)
+        assert isinstance(got, Tangent) and got.src is None
+        tol = dict(rtol=1e-13, atol=1e-14 * np.abs(K).max())
+        v = rng.normal(size=K.shape[0])
+        assert got._full is None                     # the product from the triangle
+        np.testing.assert_allclose(got @ v, K @ v, rtol=1e-12, atol=1e-13 * np.abs(K @ v).max())
+        np.testing.assert_allclose(got.full.toarray(), K, **tol)
+        np.testing.assert_allclose(got.upper.toarray(), np.triu(0.5 * (K + K.T)), **tol)
+        np.testing.assert_allclose(got.diagonal(), np.diag(K), **tol)
+        np.testing.assert_allclose(got.shifted(shift).full.toarray(), K + np.diag(shift), **tol)
+        np.testing.assert_allclose(got.with_node_blocks(hold_nodes, hold).full.toarray(),
+                                   ref.with_node_blocks(hold_nodes, hold).full.toarray(), **tol)
+        assert bool(len(got._asym[0])) is not sym
+
+
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
 def test_solves_agree(formulation, kernel):
     """The same hierarchy solved with either kernel: the same history to
@@ -130,6 +170,51 @@ def test_return_map_matches_numpy(formulation, warm, kernel):
     np.testing.assert_allclose(phi_b, phi_a, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(lp_b, lp_a, rtol=1e-11, atol=1e-12)
     assert np.all(lp_b >= l_p_n)                     # eq. 16
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_peel_correction_and_node_sums_match_numpy(formulation, kernel):
+    """The peel-front blocks of eq. 26 at the fronts of a hierarchy moved
+    at random (stretched, peeled, a varying slope of J b), and their sums per
+    junction (every junction has three fronts; fronts on prescribed nodes
+    skipped)."""
+    from skfem_peel.assembly import Pattern
+    from skfem_peel.peel import criterion
+    from skfem_peel.truss import peel_tangent_correction
+
+    rng = np.random.default_rng(5)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pe = m.peel_elem
+    l_p = rng.uniform(0.0, 0.5, m.npeel)
+    x_s = m.X[:, m.t[0, pe]] + rng.normal(scale=0.3, size=(3, m.npeel)) + [[0], [0], [0.8]]
+    args = (x_s, m.X_e, m.n_p, m.l0[pe], l_p, (m.E * m.A)[pe],
+            rng.uniform(0.001, 0.01, m.npeel), rng.normal(scale=1e-3, size=m.npeel),
+            criterion(formulation), np.arange(0, m.npeel, 2))
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = peel_tangent_correction(*args)
+    a, b = out["numpy"], out["numba"]
+    assert b.shape == a.shape == (3, 3, args[-1].size)
+    np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14 * np.abs(a).max())
+
+    pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size, full=False)
+    nodes = m.t[0, pe[args[-1]]]
+    nodes[0] = m.t[1, pe[0]]                             # a front node: prescribed, skipped
+    assert pat.fpos[nodes[0]] < 0
+    sums = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        rows, sym, asym = pat._node_blocks(a, nodes, formulation == "consistent")
+        o = np.argsort(rows)
+        sums[name] = rows[o], sym[o], None if asym is None else asym[o]
+    (ra, sa, aa), (rb, sb, ab) = sums["numpy"], sums["numba"]
+    np.testing.assert_array_equal(rb, ra)
+    assert ra.size == np.unique(pat.fpos[nodes[1:]]).size
+    np.testing.assert_allclose(sb, sa, rtol=1e-13, atol=1e-15 * np.abs(sa).max())
+    if aa is not None:
+        np.testing.assert_allclose(ab, aa, rtol=1e-13, atol=1e-15 * np.abs(aa).max())
 
 
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
