@@ -15,26 +15,30 @@ _inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always
 
 @_inline
 def _law(d0, d1, d2, l_star, EA_e, off_e):  # pragma: no cover - compiled
-    """Length, lambda_e, N, dN/dl and slack of a member spanning (d0, d1, d2)
-    with stress-free length l_star (eqs. 9-13, tension only)."""
+    """Length, its inverse, lambda_e, N, dN/dl and slack of a member spanning
+    (d0, d1, d2) with stress-free length l_star (eqs. 9-13, tension only);
+    two divisions (1 / l, 1 / lambda_e = l* / l), the rest products."""
     le = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    inv_le = 1.0 / le
     if off_e:
-        return le, 1.0, 0.0, 0.0, False                 # detached: unstressed
+        return le, inv_le, 1.0, 0.0, 0.0, False         # detached: unstressed
     lm = le / l_star                                    # eq. 10
     if lm < 1.0:
-        return le, lm, 0.0, 0.0, True                   # tension only: slack
+        return le, inv_le, lm, 0.0, 0.0, True           # tension only: slack
     eps = np.log(lm)                                    # eq. 12
-    return le, lm, EA_e * eps / lm, EA_e * (1.0 - eps) / (lm * lm * l_star), False
+    r = l_star * inv_le                                 # 1 / lambda_e
+    # N = EA eps / lambda_e, dN/dl = EA (1 - eps) / (lambda_e^2 l*) = EA (1 - eps) r / l
+    return le, inv_le, lm, EA_e * eps * r, EA_e * (1.0 - eps) * r * inv_le, False
 
 
 @_inline
 def _store(e, d0, d1, d2, ls, law, l, n, l_star, lam_e, N, dN_dl,
            slack):  # pragma: no cover - compiled
-    le, lm, Ne, dNe, sl = law
+    le, inv_le, lm, Ne, dNe, sl = law
     l[e] = le
-    n[0, e] = d0 / le
-    n[1, e] = d1 / le
-    n[2, e] = d2 / le
+    n[0, e] = d0 * inv_le
+    n[1, e] = d1 * inv_le
+    n[2, e] = d2 * inv_le
     l_star[e] = ls                                      # eq. 11
     lam_e[e] = lm
     N[e] = Ne                                           # eqs. 2, 13
@@ -171,17 +175,18 @@ def tangent_lower(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn, slot,
 
 
 @_inline
-def _criterion(lam, c, ea, jb, paper):  # pragma: no cover - compiled
-    """phi (eq. 15 or the consistent form) and its partials in lambda_e and c."""
+def _criterion(lam, inv_lam, c, ea, jb, paper):  # pragma: no cover - compiled
+    """phi (eq. 15 or the consistent form) and its partials in lambda_e and c
+    (``inv_lam = 1 / lambda_e``: no division)."""
     eps = np.log(lam)
     if paper:
         phi = ea * (eps * (lam - c) - 0.5 * eps * eps * c) - jb
-        f_lam = ea * (1.0 + eps) * (1.0 - c / lam)
+        f_lam = ea * (1.0 + eps) * (1.0 - c * inv_lam)
         f_c = -ea * (eps + 0.5 * eps * eps)
     else:
-        phi = ea * (eps * (1.0 - c / lam) - 0.5 * eps * eps) - jb
-        f_lam = ea / lam * (1.0 - eps) * (1.0 - c / lam)
-        f_c = -ea * eps / lam
+        phi = ea * (eps * (1.0 - c * inv_lam) - 0.5 * eps * eps) - jb
+        f_lam = ea * inv_lam * (1.0 - eps) * (1.0 - c * inv_lam)
+        f_c = -ea * eps * inv_lam
     return phi, f_lam, f_c
 
 
@@ -194,11 +199,13 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
     d1 = Xe1 + lp * np1 - xs1
     d2 = Xe2 + lp * np2 - xs2
     ln = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-    c = (np0 * d0 + np1 * d1 + np2 * d2) / ln
+    inv_ln = 1.0 / ln
+    c = (np0 * d0 + np1 * d1 + np2 * d2) * inv_ln
     ls = l0 + lp                                                # eq. 11
-    lam = ln / ls
-    phi, f_lam, f_c = _criterion(lam, c, ea, jb, paper)
-    g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln      # eq. 21 (uniform J)
+    inv_ls = 1.0 / ls
+    lam = ln * inv_ls
+    phi, f_lam, f_c = _criterion(lam, ls * inv_ln, c, ea, jb, paper)
+    g = f_lam * (c - lam) * inv_ls + f_c * (1.0 - c * c) * inv_ln   # eq. 21 (uniform J)
     return phi, g, lam
 
 
@@ -221,7 +228,7 @@ def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper,
         eps = np.log(lam)
         N = ea * eps / lam
         dN_dlam = ea * (1.0 - eps) / (lam * lam)
-        _, f_lam, f_c = _criterion(lam, c, ea, Jb[k], paper)
+        _, f_lam, f_c = _criterion(lam, 1.0 / lam, c, ea, Jb[k], paper)
         g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln - dJb[k]
         for i in range(3):
             d[i] /= ln                                          # n
@@ -335,9 +342,10 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         p = peel_of[e]
         d0, d1, d2 = x[0, b] - x[0, a], x[1, b] - x[1, a], x[2, b] - x[2, a]
         ls = l0[e] + (l_p[p] if p >= 0 else 0.0)              # eq. 11
-        le, _, Ne, dNe, sl = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
+        le, inv_le, _, Ne, dNe, sl = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
         l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
-        f0, f1, f2 = Ne * (d0 / le), Ne * (d1 / le), Ne * (d2 / le)   # N n
+        Nl = Ne * inv_le
+        f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                # N n
         fb, fa = fpos[b], fpos[a]
         if fb >= 0:
             R[0, fb] += f0
@@ -366,3 +374,28 @@ def sym_matvec(indptr, indices, data, v, y):  # pragma: no cover - compiled
                 y[i] += a * vj
                 acc += a * v[i]
         y[j] += acc
+
+
+@_jit
+def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cover - compiled
+    """The forces ``k |du_perp|^2 / (2 l)`` along every member that the
+    nodal moves ``D`` add at second order (``du_perp`` the relative move
+    across the member), assembled at the free nodes (``R[:, fpos[node]]``)."""
+    R[:] = 0.0
+    nv = np.empty(3)
+    for e in range(t0.size):
+        if k[e] == 0.0:
+            continue
+        a, b = t0[e], t1[e]
+        fa, fb = fpos[a], fpos[b]
+        if fa < 0 and fb < 0:
+            continue
+        _unit(nv, e, a, b, l[e], n, x, lean)
+        r0, r1, r2 = D[0, b] - D[0, a], D[1, b] - D[1, a], D[2, b] - D[2, a]
+        along = r0 * nv[0] + r1 * nv[1] + r2 * nv[2]
+        F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) / l[e]
+        for c in range(3):
+            if fb >= 0:
+                R[c, fb] += F * nv[c]
+            if fa >= 0:
+                R[c, fa] -= F * nv[c]

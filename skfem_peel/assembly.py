@@ -253,7 +253,7 @@ class Pattern:
             return None
         fp = self.fpos[start_nodes]
         blocks = ss_extra.reshape(9, -1).T                     # (m, 9)
-        if fast.enabled(fp.size):
+        if fast.enabled(self.t0.size):                          # (by the model's size)
             rows, b = fast.node_sums(fp, blocks, self.nfn)
         else:
             ok = np.nonzero(fp >= 0)[0]

@@ -151,6 +151,17 @@ def sym_matvec(U, v):
     return y
 
 
+def second_order_forces(ms, D, k, pattern):
+    """:meth:`skfem_peel.problem.Problem.second_order_forces` in one pass,
+    compiled: the forces at the free nodes, ``(3, nfn)``."""
+    none = np.empty((3, 0))
+    n, x = (none, ms.geometry.x) if ms.lean else (np.ascontiguousarray(ms.n), none)
+    R = np.empty((3, pattern.nfn))
+    _kernels().second_order_forces(D, k, ms.l, n, x, ms.lean, pattern.t0, pattern.t1,
+                                   pattern.fpos, R)
+    return R
+
+
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol, maxiter):
     """:func:`skfem_peel.peel.return_map` on a uniform substrate, compiled:
     ``(l_p, active, moving, phi_trial)``."""

@@ -259,7 +259,9 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
                         l_p0=it.ev.l_p)
         if trial.finite():
-            step = np.take(trial.x, free) - np.take(it.x, free)   # alpha du, unless projected
+            # alpha du, unless the substrate's contact projected nodes onto it
+            step = (np.take(trial.x, free) - np.take(it.x, free) if problem.contact
+                    else alpha * du)
             dec = merit.decrease(it, trial, step)
             if merit.accepts(it, trial, step, dec, alpha):
                 return trial

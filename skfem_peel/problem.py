@@ -352,7 +352,8 @@ class Problem:
             nodes = self.start_p[idx]
             corr = peel_tangent_correction(np.take(x, nodes, axis=1), m.X_e[sel], m.n_p[sel],
                                            self.l0_p[idx], ev.l_p[idx], self.EA_p[idx], Jb,
-                                           dJb, self.phi_fn, np.arange(idx.size))
+                                           dJb, self.phi_fn, np.arange(idx.size),
+                                           compiled=fast.enabled(m.nelems))
         symmetric = corr is None or self.formulation == "consistent"
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
@@ -367,6 +368,13 @@ class Problem:
         ms = ev.ms
         D = np.zeros((3, m.nnodes))
         D.reshape(-1)[self.free_flat] = du
+        if fast.enabled(m.nelems) and self.pattern is not None:   # one compiled pass
+            k = ms.dN_dl.copy()
+            if taut is not None and len(taut):
+                k[taut] = self.EA[taut] / ms.l_star[taut]
+            k[m.peel_elem[ev.moving]] = 0.0
+            return np.take(fast.second_order_forces(ms, D, k, self.pattern),
+                           self.pattern.free_slots)
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
         along = np.einsum('ij,ij->j', rel, ms.n)
         dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l

@@ -147,7 +147,8 @@ class Relaxation:
             Jb, dJb = m.adhesion.Jb(ipm, lp_e[mv])
             corr = peel_tangent_correction(
                 np.take(x, m.t[0, E[mv]], axis=1), m.X_e[:, ipm], m.n_p[:, ipm],
-                pb.l0_p[ipm], lp_e[mv], pb.EA_p[ipm], Jb, dJb, pb.phi_fn, np.arange(mv.size))
+                pb.l0_p[ipm], lp_e[mv], pb.EA_p[ipm], Jb, dJb, pb.phi_fn, np.arange(mv.size),
+                compiled=self.compiled)
             k[:, :, mv] += corr
         H = np.zeros((S.size, 9))
         np.add.at(H, own, k.reshape(9, -1).T)
@@ -182,7 +183,7 @@ class Relaxation:
             lp, act, mov, _ = return_map(
                 np.take(x, m.t[0, m.peel_elem[ipl]], axis=1), m.X_e[:, ipl], m.n_p[:, ipl],
                 pb.l0_p[ipl], l_p_n[ipl], pb.EA_p[ipl], m.adhesion, ipl, pb.phi_fn,
-                tension_only=True, l_p0=ev.l_p[ipl])
+                tension_only=True, l_p0=ev.l_p[ipl], compiled=self.compiled)
             l_p[ipl], active[ipl], moving[ipl] = lp, act, mov
             x[:, m.front_node[ipl]] = m.X_e[:, ipl] + lp * m.n_p[:, ipl]      # eq. 1
         lp_e = np.zeros(E.size)

@@ -236,7 +236,8 @@ def tangent_blocks(ms: MemberState, N_floor: float) -> np.ndarray:
     return k
 
 
-def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active):
+def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
+                            compiled=None):
     """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
 
     With the front moving, ``l_p`` depends on the junction position through
@@ -245,12 +246,17 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active)
     Only for the members ``active`` (indices or a mask) that peel in this
     iterate: returns their blocks ``(3, 3, len(idx))``.  ``Jb``, ``dJb``:
     ``J b`` at the front and its slope in ``l_p`` (patterned substrates).
+    ``compiled``: whether the compiled kernel may serve (None: by the
+    number of members, :func:`skfem_peel.fast.enabled`).
     """
     idx = np.nonzero(active)[0] if active.dtype == bool else np.asarray(active)
     if idx.size == 0:
         return np.zeros((3, 3, 0))
     sl = (slice(None), idx)
-    if phi_fn in (phi_paper, phi_consistent) and fast.enabled(idx.size):   # compiled
+    if compiled is None:
+        compiled = fast.enabled(idx.size)
+    if phi_fn in (phi_paper, phi_consistent) and compiled:
+        # the same, compiled
         return fast.peel_correction(x_s[sl], X_e[sl], n_p[sl], l0[idx], l_p[idx], EA[idx],
                                     Jb[idx], dJb[idx], phi_fn is phi_paper)
     l, n, c, l_star, lam_e = front_kinematics(x_s[sl], X_e[sl], n_p[sl],

@@ -261,6 +261,15 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     Tb = pb.tangent(xb, b).full.toarray()
     np.testing.assert_allclose(Tb, Ta, rtol=1e-9, atol=1e-12 * np.abs(Ta).max())
     np.testing.assert_allclose(b.R, a.R, rtol=1e-9, atol=1e-12 * np.abs(a.R).max())
+    # the second-order forces of a step (some slack members modelled as taut)
+    du = rng.normal(scale=0.1, size=pb.free.size)
+    taut = np.nonzero(a.ms.slack)[0][:5]
+    assert taut.size and a.moving.any()
+    kernel("numpy")
+    Fa = pb.second_order_forces(a, du, taut)
+    kernel("numba")
+    Fb = pb.second_order_forces(b, du, taut)
+    np.testing.assert_allclose(Fb, Fa, rtol=1e-9, atol=1e-12 * np.abs(Fa).max())
 
 
 def test_detachment_runs_agree(kernel):
