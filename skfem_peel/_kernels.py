@@ -82,11 +82,12 @@ def internal_forces_x(N, l, x, t0, t1, R):  # pragma: no cover - compiled
 
 
 @_inline
-def _unit(nv, e, a, b, l_e, n, x, lean):  # pragma: no cover - compiled
+def _unit(nv, e, a, b, inv_l, n, x, lean):  # pragma: no cover - compiled
     """The unit vector of member ``e`` into ``nv``: stored (``n``) or, for a
-    lean member state, from the positions ``x`` of its ends ``a``, ``b``."""
+    lean member state, from the positions ``x`` of its ends ``a``, ``b``
+    (``inv_l``: one over its length)."""
     for i in range(3):
-        nv[i] = (x[i, b] - x[i, a]) / l_e if lean else n[i, e]
+        nv[i] = (x[i, b] - x[i, a]) * inv_l if lean else n[i, e]
 
 
 @_inline
@@ -94,9 +95,10 @@ def _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor):  # pragma: no cove
     """The 3x3 block ``k`` (flattened) of member ``e`` (eqs. 23-25: axial
     stiffness along ``n``, geometric stiffness across it, both floored at
     ``N_floor / l``)."""
-    _unit(nv, e, a, b, l[e], n, x, lean)
-    floor = N_floor / l[e]
-    geo = max(N[e] / l[e], floor)
+    inv_l = 1.0 / l[e]
+    _unit(nv, e, a, b, inv_l, n, x, lean)
+    floor = N_floor * inv_l
+    geo = max(N[e] * inv_l, floor)
     ax = max(dN_dl[e], floor)
     for i in range(3):
         for j in range(3):
@@ -318,12 +320,15 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
 @_jit
 def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA_p, Jb,
              l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, l_p, active, moving,
-             l, N, dN_dl, slack, R):  # pragma: no cover - compiled
+             l, N, dN_dl, slack, R, sums):  # pragma: no cover - compiled
     """One configuration in two passes: the return map of every attached
     front at its junction (eqs. 17-22) moving the front to X_e + l_p n_p
     (eq. 1), then the member state (eqs. 9-13: the lean one, ``n``, ``l*``
     and ``lambda_e`` are not stored) and the internal forces at the free
-    nodes (``R[:, fpos[node]]``; ``fpos`` is -1 at the others)."""
+    nodes (``R[:, fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
+    what the iteration's tests read of the state (:class:`skfem_peel.problem.Sums`:
+    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|), in the same passes."""
+    s_lp = 0.0
     for i in range(l_p_n.size):
         l_p[i], active[i] = l_p_n[i], False
         if not detached[i]:
@@ -333,10 +338,12 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
                 n_p[0, i], n_p[1, i], n_p[2, i], l0_p[i], EA_p[i], Jb[i], l_p_n[i], paper,
                 True, l_p0[i], warm, rtol, maxiter)
         moving[i] = active[i]
+        s_lp += l_p[i]
         f = front_node[i]
         for c in range(3):
             x[c, f] = X_e[c, i] + l_p[i] * n_p[c, i]              # eq. 1
     R[:] = 0.0
+    s_N = s_l = s_N2 = m_N = 0.0
     for e in range(t0.size):
         a, b = t0[e], t1[e]
         p = peel_of[e]
@@ -344,6 +351,10 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         ls = l0[e] + (l_p[p] if p >= 0 else 0.0)              # eq. 11
         le, inv_le, _, Ne, dNe, sl = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
         l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        s_N += Ne
+        s_l += le
+        s_N2 += Ne * Ne
+        m_N = max(m_N, abs(Ne))
         Nl = Ne * inv_le
         f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                # N n
         fb, fa = fpos[b], fpos[a]
@@ -355,6 +366,11 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
             R[0, fa] -= f0
             R[1, fa] -= f1
             R[2, fa] -= f2
+    m_x = 0.0
+    for c in range(3):
+        for k in range(x.shape[1]):
+            m_x = max(m_x, abs(x[c, k]))
+    sums[0], sums[1], sums[2], sums[3], sums[4], sums[5] = s_N, s_l, s_lp, m_N, s_N2, m_x
 
 
 @_jit
@@ -390,10 +406,11 @@ def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cov
         fa, fb = fpos[a], fpos[b]
         if fa < 0 and fb < 0:
             continue
-        _unit(nv, e, a, b, l[e], n, x, lean)
+        inv_l = 1.0 / l[e]
+        _unit(nv, e, a, b, inv_l, n, x, lean)
         r0, r1, r2 = D[0, b] - D[0, a], D[1, b] - D[1, a], D[2, b] - D[2, a]
         along = r0 * nv[0] + r1 * nv[1] + r2 * nv[2]
-        F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) / l[e]
+        F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) * inv_l
         for c in range(3):
             if fb >= 0:
                 R[c, fb] += F * nv[c]

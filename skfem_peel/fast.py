@@ -180,9 +180,10 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     """:meth:`skfem_peel.problem.Problem.evaluate`'s return map, fronts,
     member state and internal forces in one compiled call (uniform
     substrates, the paper's or the consistent criterion); moves the fronts in
-    ``x``.  Returns ``(l_p, active, moving, (l, N, dN_dl, slack), g)``: the
-    arrays of a lean member state and the residual at the free DOFs (needs
-    a pattern: at least one free DOF)."""
+    ``x``.  Returns ``(l_p, active, moving, (l, N, dN_dl, slack), g, sums)``:
+    the arrays of a lean member state, the residual at the free DOFs (needs
+    a pattern: at least one free DOF) and the six numbers of
+    :class:`skfem_peel.problem.Sums`."""
     m = problem.model
     ne, npl = m.nelems, m.npeel
     l_p, active, moving = np.empty(npl), np.empty(npl, bool), np.empty(npl, bool)
@@ -192,6 +193,7 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     pattern = problem.pattern
     fpos = pattern.fpos
     R = np.empty((3, pattern.nfn))
+    sums = np.empty(6)
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
                         problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
@@ -200,6 +202,6 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
                         problem.formulation == "paper",
                         np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
                         l_p0 is not None, float(rtol), int(maxiter),
-                        fpos, l_p, active, moving, *ms, R)
+                        fpos, l_p, active, moving, *ms, R, sums)
     g = np.take(R, pattern.free_slots)                        # eq. 3 at the free DOFs
-    return l_p, active, moving, ms, g
+    return l_p, active, moving, ms, g, sums

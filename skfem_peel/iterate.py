@@ -94,7 +94,9 @@ class Iterate:
         """No NaN or infinity in the residual, the member state or the peel
         lengths (a sum is finite only when every term is; ``l* = l0 + l_p``
         and ``lambda_e = l / l*`` are finite when ``l`` and ``l_p`` are)."""
-        ms = self.ev.ms
+        ms, sums = self.ev.ms, self.ev.sums
+        if sums is not None:                   # (summed by the compiled evaluation)
+            return bool(np.isfinite(self.norm) and np.isfinite(sums.N + sums.l + sums.l_p))
         return bool(np.isfinite(self.norm) and np.isfinite(np.sum(ms.N))
                     and np.isfinite(np.sum(ms.l)) and np.isfinite(np.sum(self.ev.l_p)))
 

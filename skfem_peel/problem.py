@@ -23,7 +23,7 @@ potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
 from dataclasses import InitVar, dataclass
-from typing import Any, Optional
+from typing import Any, NamedTuple, Optional
 
 import numpy as np
 
@@ -57,6 +57,18 @@ class State:
         return new
 
 
+class Sums(NamedTuple):
+    """Sums and maxima of one evaluation that the iteration's tests read
+    (finite state, force scale, round-off bound), made by the compiled
+    evaluation in its own passes: no pass over the arrays again."""
+    N: float            # sum of the member forces
+    l: float            # sum of the member lengths
+    l_p: float          # sum of the peel lengths
+    N_max: float        # max |N|
+    N_sq: float         # sum of N^2
+    x_max: float        # max |x| over the positions (fronts moved)
+
+
 @dataclass
 class Evaluation:
     """Derived quantities of one configuration (forces, stretches, criterion).
@@ -83,6 +95,8 @@ class Evaluation:
         # when the compiled evaluation has set g itself)
         self.g = None if forces is None else np.take(forces, pb.free_flat)
         self._R = None
+        #: what the compiled evaluation summed in its passes (else None)
+        self.sums: Optional[Sums] = None
 
     @property
     def R(self) -> np.ndarray:
@@ -241,7 +255,7 @@ class Problem:
         """
         m = self.model
         if self._fused:                                   # the same, compiled
-            l_p, active, moving, arrays, g = fast.evaluate(self, x, l_p_n, detached, l_p0)
+            l_p, active, moving, arrays, g, sums = fast.evaluate(self, x, l_p_n, detached, l_p0)
             l, N, dN_dl, slack = map(frozen, arrays)
             off = None
             if detached.any():
@@ -253,6 +267,7 @@ class Problem:
             ms = MemberState(l, None, None, None, N, dN_dl, slack, geometry)
             ev = Evaluation(l_p, active, moving, ms, None, self, detached)
             ev.g = g
+            ev.sums = Sums(*map(float, sums))
             return ev
         npeel = m.npeel
         l_p = l_p_n.copy()
@@ -427,6 +442,8 @@ class Problem:
     # -- scales of the convergence test ---------------------------------------
     def force_scale(self, ev: Evaluation) -> float:
         """The largest member force: the scale of a relative tolerance."""
+        if ev.sums is not None:
+            return ev.sums.N_max
         return float(np.max(np.abs(ev.ms.N), initial=0.0))
 
     def roundoff_bound(self, x: np.ndarray, ev: Evaluation) -> float:
@@ -436,6 +453,8 @@ class Problem:
         0 and never decreases, eq. 16)."""
         if self._EA_l0 is None:
             self._EA_l0 = float(np.linalg.norm(self.EA / self.model.l0))
+        if ev.sums is not None and x is ev.ms.geometry.x:   # (the positions it summed)
+            return EPS * np.sqrt(2.0) * (np.sqrt(ev.sums.N_sq) + self._EA_l0 * ev.sums.x_max)
         return EPS * np.sqrt(2.0) * (float(np.linalg.norm(ev.ms.N))
                                      + self._EA_l0 * float(np.max(np.abs(x))))
 

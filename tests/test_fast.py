@@ -246,6 +246,13 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     np.testing.assert_allclose(xb, xa, rtol=1e-12, atol=1e-12)       # fronts moved alike
     # the compiled state is lean (n, l*, lambda_e computed from the positions)
     assert b.ms.lean and not a.ms.lean
+    # and its sums are those of the NumPy state's arrays
+    assert a.sums is None
+    want = (a.ms.N.sum(), a.ms.l.sum(), a.l_p.sum(), np.abs(a.ms.N).max(),
+            (a.ms.N ** 2).sum(), np.abs(xa).max())
+    np.testing.assert_allclose(b.sums, want, rtol=1e-10)
+    assert pb.force_scale(b) == pytest.approx(pb.force_scale(a), rel=1e-10)
+    assert pb.roundoff_bound(xb, b) == pytest.approx(pb.roundoff_bound(xa, a), rel=1e-10)
     for name in ("l", "n", "l_star", "lambda_e", "N", "dN_dl"):
         np.testing.assert_allclose(getattr(b.ms, name), getattr(a.ms, name), rtol=1e-10,
                                    atol=1e-13, err_msg=name)
