@@ -22,7 +22,7 @@ whose minimum over ``l_p`` at fixed junctions is the return map: the reduced
 potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
-from dataclasses import InitVar, dataclass
+from dataclasses import InitVar, dataclass, field
 from typing import Any, NamedTuple, Optional
 
 import numpy as np
@@ -88,6 +88,8 @@ class Evaluation:
     problem: "Problem"
     detached: np.ndarray     # (npeel,) strips off the substrate
     contact_nodes: Optional[np.ndarray] = None   # free nodes resting on the substrate (contact)
+    #: what the compiled evaluation summed in its passes (else None)
+    sums: Optional[Sums] = field(default=None, init=False, repr=False)
 
     def __post_init__(self, forces):
         pb = self.problem
@@ -95,8 +97,6 @@ class Evaluation:
         # when the compiled evaluation has set g itself)
         self.g = None if forces is None else np.take(forces, pb.free_flat)
         self._R = None
-        #: what the compiled evaluation summed in its passes (else None)
-        self.sums: Optional[Sums] = None
 
     @property
     def R(self) -> np.ndarray:
@@ -453,7 +453,8 @@ class Problem:
         0 and never decreases, eq. 16)."""
         if self._EA_l0 is None:
             self._EA_l0 = float(np.linalg.norm(self.EA / self.model.l0))
-        if ev.sums is not None and x is ev.ms.geometry.x:   # (the positions it summed)
+        geo = ev.ms.geometry
+        if ev.sums is not None and geo is not None and x is geo.x:   # (the positions it summed)
             return EPS * np.sqrt(2.0) * (np.sqrt(ev.sums.N_sq) + self._EA_l0 * ev.sums.x_max)
         return EPS * np.sqrt(2.0) * (float(np.linalg.norm(ev.ms.N))
                                      + self._EA_l0 * float(np.max(np.abs(x))))
