@@ -87,6 +87,9 @@ def scaling(quick):
             log(f"  scaling: levels {levels}, {backend}: FAILED ({r['error'][:120]})")
         else:
             mr = r["median_run"]
+            if r.get("jit_in_runs"):
+                log(f"  scaling: levels {levels}, {backend}: kernels compiled inside the timed "
+                    f"runs: {', '.join(r['jit_in_runs'])} (the warm-up missed them)")
             log(f"  scaling: levels {levels} (N={r['members']}), {backend}, {incs} incs: "
                 f"{mr['iterations']} its, {mr['per_iteration'] * 1e3:.1f} ms/it = "
                 f"{mr['per_iteration'] / r['members'] * 1e9:.0f} ns/member, "

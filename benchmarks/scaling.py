@@ -39,23 +39,74 @@ def scene(levels, du, increments, j_total=1.0):
 
 def warm_up(backend):
     """Import and exercise every code path once (first-call costs excluded):
-    with the compiled kernels in use, they are loaded (or compiled) here."""
+    with the compiled kernels in use, every one of them is loaded (or
+    compiled) here — also those a tiny scene reaches only with the local
+    relaxation on (it is for large scenes) or with both formulations and
+    both linear solvers; :func:`compiled_kernels` lists what is loaded."""
     import os
 
     import skfem_peel as sp
-    from skfem_peel import fast
+    from skfem_peel import fast, newton
     sc, _ = scene(2, 0.1, 6)
     before = os.environ.get("SKFEM_PEEL_KERNEL")
-    if fast.mode() != "numpy" and fast.available():
+    relax_min = newton.RELAX_MIN_NODES
+    compiled = fast.mode() != "numpy" and fast.available()
+    if compiled:
         os.environ["SKFEM_PEEL_KERNEL"] = "numba"      # the tiny scene: compiled path too
+        newton.RELAX_MIN_NODES = 0
     try:
         sp.solve(sc, increments=6, tension_only="slack", store="history",
                  linear_solver=backend)
+        if compiled:
+            for formulation, solver in (("consistent", backend), ("paper", "superlu")):
+                sp.solve(sc, increments=6, tension_only="slack", linear_solver=solver,
+                         formulation=formulation)
+            _touch_kernels(sc)
     finally:
+        newton.RELAX_MIN_NODES = relax_min
         if before is None:
             os.environ.pop("SKFEM_PEEL_KERNEL", None)
         else:
             os.environ["SKFEM_PEEL_KERNEL"] = before
+
+
+def _touch_kernels(sc):
+    """The compiled kernels the solves may not have reached (the tangent with
+    peel fronts moving, the second-order correction, nodal forces), called
+    once on the junctions lifted until every front peels."""
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.problem import Problem, State
+    from skfem_peel.truss import internal_forces
+    m = sc.compile()
+    pb = Problem(m, "paper", "slack")
+    st = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
+               np.zeros(m.nelems, bool))
+    x = m.X.copy()
+    x[2] += 2.0
+    it = iterate(pb, st, x, Stats())
+    assert it.ev.moving.any()
+    pb.tangent(it.x, it.ev)
+    pb.second_order_forces(it.ev, np.ones(pb.free.size))
+    for N in (it.ev.ms.N, it.ev.ms.N.copy()):          # (read-only: a type of its own)
+        internal_forces(N, it.ev.ms.n, m.t, m.nnodes)
+    it.ev.R
+
+
+def _signatures():
+    """Compiled specializations of every loaded kernel, by name."""
+    from skfem_peel import fast
+    k = fast._KERNELS.get("module")
+    return {n: len(getattr(k, n).signatures) for n in compiled_kernels()} if k else {}
+
+
+def compiled_kernels():
+    """Names of the compiled kernels loaded in this process (none without numba)."""
+    from skfem_peel import fast
+    if not fast.available() or "module" not in fast._KERNELS:
+        return []
+    k = fast._KERNELS["module"]
+    return sorted(name for name in dir(k)
+                  if getattr(getattr(k, name), "signatures", None))
 
 
 def measure(model, increments, backend, progress=False, formulation="paper"):
@@ -136,8 +187,13 @@ def main(argv=None):
     model = sc.compile()
     t_compile = time.perf_counter() - t0
     rss_model = common.peak_rss_mb()
+    loaded = _signatures()
     runs = [measure(model, a.increments, a.backend, a.progress, a.formulation)
             for _ in range(a.repeats)]
+    after = _signatures()
+    # kernels compiled (or read from numba's cache) inside the timed runs: a
+    # first-call cost the warm-up should have taken (none expected)
+    jit_in_runs = sorted(k for k in after if after[k] != loaded.get(k))
     best = sorted(runs, key=lambda r: r["solve"])[len(runs) // 2]     # the median run
     out = dict(levels=a.levels, backend=a.backend, formulation=a.formulation,
                increments=a.increments, du=a.du,
@@ -146,7 +202,7 @@ def main(argv=None):
                t_build=t_build, t_compile=t_compile, repeats=a.repeats,
                solve_times=[r["solve"] for r in runs],
                rss_start_mb=rss0, rss_after_warmup_mb=rss_warm, rss_model_mb=rss_model,
-               rss_peak_mb=common.peak_rss_mb(), median_run=best)
+               rss_peak_mb=common.peak_rss_mb(), jit_in_runs=jit_in_runs, median_run=best)
     print(json.dumps(out))
 
 
