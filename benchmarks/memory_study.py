@@ -154,8 +154,9 @@ def section(res):
                             "now only where the pivots are checked, `solve_spd`)"),
                  ("evaluation", "one evaluation"), ("iterate", "one Newton iterate "
                                                               "(positions + evaluation)"),
-                 ("tangent", "one tangent (sources + triangle; the sources are "
-                             "dropped once it is factored)"),
+                 ("tangent", "one tangent (the triangle QDLDL factors, and the "
+                             "per-element sources where the kernel does not write "
+                             "the triangle itself: dropped once it is factored)"),
                  ("history", "stored history (4 rows)")]
         L += ["", f"By part at {n['members']:,} members (arrays held, MB; `parts_mb` of "
               "memory.py; a view counts as the array it views):", "",
