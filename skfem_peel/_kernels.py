@@ -325,7 +325,7 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
     front at its junction (eqs. 17-22) moving the front to X_e + l_p n_p
     (eq. 1), then the member state (eqs. 9-13: the lean one, ``n``, ``l*``
     and ``lambda_e`` are not stored) and the internal forces at the free
-    nodes (``R[:, fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
+    nodes (``R[fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
     what the iteration's tests read of the state (:class:`skfem_peel.problem.Sums`:
     sum of N, of l, of l_p, max |N|, sum of N^2, max |x|), in the same passes."""
     s_lp = 0.0
@@ -359,13 +359,13 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                # N n
         fb, fa = fpos[b], fpos[a]
         if fb >= 0:
-            R[0, fb] += f0
-            R[1, fb] += f1
-            R[2, fb] += f2
+            R[fb, 0] += f0
+            R[fb, 1] += f1
+            R[fb, 2] += f2
         if fa >= 0:
-            R[0, fa] -= f0
-            R[1, fa] -= f1
-            R[2, fa] -= f2
+            R[fa, 0] -= f0
+            R[fa, 1] -= f1
+            R[fa, 2] -= f2
     m_x = 0.0
     for c in range(3):
         for k in range(x.shape[1]):
@@ -396,7 +396,7 @@ def sym_matvec(indptr, indices, data, v, y):  # pragma: no cover - compiled
 def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cover - compiled
     """The forces ``k |du_perp|^2 / (2 l)`` along every member that the
     nodal moves ``D`` add at second order (``du_perp`` the relative move
-    across the member), assembled at the free nodes (``R[:, fpos[node]]``)."""
+    across the member), assembled at the free nodes (``R[fpos[node]]``)."""
     R[:] = 0.0
     nv = np.empty(3)
     for e in range(t0.size):
@@ -413,6 +413,6 @@ def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cov
         F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) * inv_l
         for c in range(3):
             if fb >= 0:
-                R[c, fb] += F * nv[c]
+                R[fb, c] += F * nv[c]
             if fa >= 0:
-                R[c, fa] -= F * nv[c]
+                R[fa, c] -= F * nv[c]

@@ -124,10 +124,13 @@ class Pattern:
         dof_node[rd[cc, nn]], dof_comp[rd[cc, nn]] = nn, cc
         del cc, nn
         self.diag_src = (9 * fpos[dof_node].astype(it) + 4 * dof_comp).astype(it)
-        # slot of every free DOF in a (3, nfn) array of the free nodes (the
-        # compiled evaluation's forces): the residual is one take
+        # slot of every free DOF in a flattened (nfn, 3) array of the free
+        # nodes (the compiled kernels' forces): the residual is one take, or
+        # that array itself (None) when every free node has three free DOFs
         fs = _index(3 * nfn + 1)
-        self.free_slots = (dof_comp.astype(fs) * nfn + fpos[dof_node].astype(fs))
+        slots = fpos[dof_node].astype(fs) * 3 + dof_comp.astype(fs)
+        self.free_slots = (None if slots.size == 3 * nfn
+                           and np.array_equal(slots, np.arange(slots.size)) else slots)
 
     def _slots(self, it):
         """Position in the triangle's data of every source (-1: not in the
@@ -148,6 +151,11 @@ class Pattern:
             perm[self.lower_slot[ok]] = ok
             self._lower_perm = perm
         return self._lower_perm
+
+    def at_free_dofs(self, F: np.ndarray) -> np.ndarray:
+        """The free DOFs' entries of nodal values ``F`` (nfn, 3) of the free nodes."""
+        flat = F.reshape(-1)
+        return flat if self.free_slots is None else np.take(flat, self.free_slots)
 
     def node_slots(self, rows):
         """Triangle data positions (k, 9) of the diagonal blocks of the free

@@ -153,10 +153,10 @@ def sym_matvec(U, v):
 
 def second_order_forces(ms, D, k, pattern):
     """:meth:`skfem_peel.problem.Problem.second_order_forces` in one pass,
-    compiled: the forces at the free nodes, ``(3, nfn)``."""
+    compiled: the forces at the free nodes, ``(nfn, 3)``."""
     none = np.empty((3, 0))
     n, x = (none, ms.geometry.x) if ms.lean else (np.ascontiguousarray(ms.n), none)
-    R = np.empty((3, pattern.nfn))
+    R = np.empty((pattern.nfn, 3))
     _kernels().second_order_forces(D, k, ms.l, n, x, ms.lean, pattern.t0, pattern.t1,
                                    pattern.fpos, R)
     return R
@@ -188,11 +188,11 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     ne, npl = m.nelems, m.npeel
     l_p, active, moving = np.empty(npl), np.empty(npl, bool), np.empty(npl, bool)
     ms = (np.empty(ne), np.empty(ne), np.empty(ne), np.empty(ne, dtype=bool))
-    # internal forces at the free nodes only (fpos: -1 elsewhere): what the
-    # residual needs, without a (3, nnodes) array
+    # internal forces at the free nodes only (fpos: -1 elsewhere), node by
+    # node: what the residual needs, without a (3, nnodes) array
     pattern = problem.pattern
     fpos = pattern.fpos
-    R = np.empty((3, pattern.nfn))
+    R = np.empty((pattern.nfn, 3))
     sums = np.empty(6)
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
@@ -203,5 +203,5 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
                         np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
                         l_p0 is not None, float(rtol), int(maxiter),
                         fpos, l_p, active, moving, *ms, R, sums)
-    g = np.take(R, pattern.free_slots)                        # eq. 3 at the free DOFs
+    g = pattern.at_free_dofs(R)                                # eq. 3 at the free DOFs
     return l_p, active, moving, ms, g, sums

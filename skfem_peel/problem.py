@@ -388,8 +388,7 @@ class Problem:
             if taut is not None and len(taut):
                 k[taut] = self.EA[taut] / ms.l_star[taut]
             k[m.peel_elem[ev.moving]] = 0.0
-            return np.take(fast.second_order_forces(ms, D, k, self.pattern),
-                           self.pattern.free_slots)
+            return self.pattern.at_free_dofs(fast.second_order_forces(ms, D, k, self.pattern))
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
         along = np.einsum('ij,ij->j', rel, ms.n)
         dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l
