@@ -171,10 +171,17 @@ def windows(sc, path):
         path_its=", ".join(f"{i} at N = {g(r['members'])}" for i, r in zip(n, path)) or "–")
 
 
+def _repeats(r):
+    """Repeats of a scaling row: in one process, or one in each of several
+    processes (the median process kept)."""
+    n = len(r.get("process_solve_times", ()))
+    return f"{r['repeats']} x {n} processes" if n > 1 else r["repeats"]
+
+
 def _scaling_rows(runs):
     return rows((r["levels"], "", "", r["backend"], "", r["error"][:80], *[""] * 13)
                 if "error" in r else (
-        r["levels"], g(N), g(r["free_dofs"]), r["backend"], r["repeats"],
+        r["levels"], g(N), g(r["free_dofs"]), r["backend"], _repeats(r),
         " ".join(map(str, m["iterations_per_increment"])), g(m["per_iteration"] * 1e3),
         ns(m["per_iteration"], N), f"{m['per_iteration'] / N * 1e9 / FL:.1f}",
         *[ns(m["split_per_iteration"][p], N) for p in PARTS],

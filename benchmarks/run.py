@@ -71,13 +71,22 @@ def scaling(quick):
     # largest onset size (they measured 0.51x, slower, in the run of 475aa57)
     cfg["primary_malloc"] = "default"
 
+    # the large sizes (one repeat each) in this many processes, the median one
+    # kept: on a shared machine one process's time moves by 10-20 %, and more
+    # repeats in one process would raise its peak resident set
+    cfg["processes"] = {8: 3, 9: 3} if not quick else {}
+
     def one(levels, backend, incs, reps, malloc=False):
         args = [script, "--levels", levels, "--backend", backend, "--increments", incs,
                 "--du", cfg["du"], "--repeats", reps, "--j-total", cfg["j_total"]]
         t0 = time.perf_counter()
         try:
-            r = common.run_json(args, timeout=cfg["timeout"],
-                                env=cfg["malloc_env"] if malloc else None)
+            runs = [common.run_json(args, timeout=cfg["timeout"],
+                                    env=cfg["malloc_env"] if malloc else None)
+                    for _ in range(cfg["processes"].get(levels, 1))]
+            runs.sort(key=lambda q: q["median_run"]["solve"])
+            r = runs[len(runs) // 2]
+            r["process_solve_times"] = [q["median_run"]["solve"] for q in runs]
             r["malloc_tuned"] = malloc
         except Exception as exc:            # noqa: BLE001  (timeout, crash: report it)
             r = dict(levels=levels, backend=backend, increments=incs,

@@ -108,13 +108,27 @@ def _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor):  # pragma: no cove
     k[8] += geo
 
 
+@_inline
+def _at(slot, direct, q):  # pragma: no cover - compiled
+    """Where source ``q`` goes: ``q`` itself (``direct``) or ``slot[q]``."""
+    return q if direct else slot[q]
+
+
 @_jit
-def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn,
-                    src):  # pragma: no cover - compiled
-    """The sources of the tangent (diagonal blocks: the sum of ``k`` over the
-    elements at each free node; then ``-k`` of the elements between two free
-    nodes) from the member state; ``lean``: the unit vectors from ``x``."""
-    src[:9 * nfn] = 0.0
+def tangent_into(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn, slot, direct,
+                 out):  # pragma: no cover - compiled
+    """The tangent from the member state in one pass over the members.
+
+    Its *sources* are the diagonal blocks (the sum of ``k`` over the elements
+    at each free node) and then ``-k`` of the elements between two free
+    nodes; source ``q`` goes to ``out[q]`` (``direct``) or to
+    ``out[slot[q]]``, the upper triangle QDLDL factors in CSC order (``slot``
+    -1: not in the triangle), which is then written directly: the sources
+    are never stored.  ``lean``: the unit vectors from the positions ``x``."""
+    for q in range(9 * nfn):             # the diagonal blocks are sums
+        s = _at(slot, direct, q)
+        if s >= 0:
+            out[s] = 0.0
     k = np.empty(9)
     nv = np.empty(3)
     off = 9 * nfn
@@ -125,54 +139,17 @@ def tangent_sources(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn,
         if fa < 0 and fb < 0:
             continue
         _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor)
-        if fa >= 0:
-            for q in range(9):
-                src[9 * fa + q] += k[q]
-        if fb >= 0:
-            for q in range(9):
-                src[9 * fb + q] += k[q]
+        for f in (fa, fb):
+            if f >= 0:
+                for q in range(9):
+                    s = _at(slot, direct, 9 * f + q)
+                    if s >= 0:
+                        out[s] += k[q]
         if fa >= 0 and fb >= 0:
             for q in range(9):
-                src[off + 9 * p + q] = -k[q]
-            p += 1
-
-
-@_jit
-def tangent_lower(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn, slot,
-                  data):  # pragma: no cover - compiled
-    """The upper triangle of the tangent in CSC order written directly: the
-    entry of source ``q`` (the layout of :func:`tangent_sources`) goes to
-    ``data[slot[q]]`` (``slot`` -1: not in the triangle), so that the sources
-    are never stored and never gathered."""
-    for q in range(9 * nfn):             # the diagonal blocks are sums
-        s = slot[q]
-        if s >= 0:
-            data[s] = 0.0
-    k = np.empty(9)
-    nv = np.empty(3)
-    off = 9 * nfn
-    p = 0
-    for e in range(t0.size):
-        a, b = t0[e], t1[e]
-        fa, fb = fpos[a], fpos[b]
-        if fa < 0 and fb < 0:
-            continue
-        _block(k, nv, e, N, dN_dl, l, n, x, a, b, lean, N_floor)
-        if fa >= 0:
-            for q in range(9):
-                s = slot[9 * fa + q]
+                s = _at(slot, direct, off + 9 * p + q)
                 if s >= 0:
-                    data[s] += k[q]
-        if fb >= 0:
-            for q in range(9):
-                s = slot[9 * fb + q]
-                if s >= 0:
-                    data[s] += k[q]
-        if fa >= 0 and fb >= 0:
-            for q in range(9):
-                s = slot[off + 9 * p + q]
-                if s >= 0:
-                    data[s] = -k[q]
+                    out[s] = -k[q]
             p += 1
 
 

@@ -112,14 +112,16 @@ def tangent_sources(ms, N_floor, pattern, src):
     (diagonal blocks, then the off-diagonal ones) from the member state, in
     one pass: the blocks ``k`` of :func:`skfem_peel.truss.tangent_blocks` are
     never stored."""
-    _kernels().tangent_sources(*_tangent_args(ms, N_floor, pattern), src)
+    _kernels().tangent_into(*_tangent_args(ms, N_floor, pattern), np.empty(0, np.int32), True,
+                            src)
 
 
 def tangent_lower(ms, N_floor, pattern, data):
     """Fill ``data``, the values of the upper triangle QDLDL factors (CSC
     order, :attr:`skfem_peel.assembly.Pattern.lower_slot`), from the member
     state in one pass: neither the blocks nor the sources are stored."""
-    _kernels().tangent_lower(*_tangent_args(ms, N_floor, pattern), pattern.lower_slot, data)
+    _kernels().tangent_into(*_tangent_args(ms, N_floor, pattern), pattern.lower_slot, False,
+                            data)
 
 
 def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper):

@@ -142,6 +142,18 @@ def test_kernel_choice(monkeypatch):
         fast.enabled(1)
 
 
+def _fronts(seed, scale, lift):
+    """The fronts of a hierarchy with random peel lengths and their
+    junctions moved at random (``scale``) and lifted by ``lift``."""
+    rng = np.random.default_rng(seed)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pe = m.peel_elem
+    l_p = rng.uniform(0.0, 0.5, m.npeel)
+    x_s = m.X[:, m.t[0, pe]] + rng.normal(scale=scale, size=(3, m.npeel)) + [[0], [0], [lift]]
+    return rng, m, pe, l_p, x_s
+
+
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
 @pytest.mark.parametrize("warm", [False, True])
 def test_return_map_matches_numpy(formulation, warm, kernel):
@@ -149,12 +161,7 @@ def test_return_map_matches_numpy(formulation, warm, kernel):
     peel lengths, active and moving sets, trial phi."""
     from skfem_peel.peel import criterion, return_map
 
-    rng = np.random.default_rng(3)
-    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
-    m = scene.compile()
-    pe = m.peel_elem
-    l_p_n = rng.uniform(0.0, 0.5, m.npeel)
-    x_s = m.X[:, m.t[0, pe]] + rng.normal(scale=0.8, size=(3, m.npeel)) + [[0], [0], [0.5]]
+    rng, m, pe, l_p_n, x_s = _fronts(3, 0.8, 0.5)
     EA = (m.E * m.A)[pe]
     l_p0 = l_p_n + rng.uniform(0.0, 0.3, m.npeel) if warm else None
     args = (x_s, m.X_e, m.n_p, m.l0[pe], l_p_n, EA, m.adhesion, np.arange(m.npeel),
@@ -182,12 +189,7 @@ def test_peel_correction_and_node_sums_match_numpy(formulation, kernel):
     from skfem_peel.peel import criterion
     from skfem_peel.truss import peel_tangent_correction
 
-    rng = np.random.default_rng(5)
-    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
-    m = scene.compile()
-    pe = m.peel_elem
-    l_p = rng.uniform(0.0, 0.5, m.npeel)
-    x_s = m.X[:, m.t[0, pe]] + rng.normal(scale=0.3, size=(3, m.npeel)) + [[0], [0], [0.8]]
+    rng, m, pe, l_p, x_s = _fronts(5, 0.3, 0.8)
     args = (x_s, m.X_e, m.n_p, m.l0[pe], l_p, (m.E * m.A)[pe],
             rng.uniform(0.001, 0.01, m.npeel), rng.normal(scale=1e-3, size=m.npeel),
             criterion(formulation), np.arange(0, m.npeel, 2))
