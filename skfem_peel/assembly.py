@@ -242,15 +242,12 @@ class Pattern:
         ``start_nodes`` (repeated nodes summed); returns the free-node rows
         of those blocks (the only ones a non-symmetric ``ss_extra`` can make
         non-symmetric), None when there are none."""
-        if ss_extra is None or start_nodes is None or not len(start_nodes):
+        blocks = self._node_blocks(ss_extra, start_nodes, True)
+        if blocks is None:
             return None
-        diag = src[:9 * self.nfn].reshape(self.nfn, 9)
-        fp = self.fpos[start_nodes]
-        ok = np.nonzero(fp >= 0)[0]
-        inc = csr_matrix((np.ones(ok.size), (fp[ok], ok)),
-                         shape=(self.nfn, len(start_nodes)))    # sums repeated nodes
-        diag += inc @ np.ascontiguousarray(ss_extra.reshape(9, -1).T)
-        return np.unique(fp[ok])
+        rows, b, _ = blocks
+        src[:9 * self.nfn].reshape(self.nfn, 9)[rows] += b     # distinct rows
+        return rows
 
     def _node_blocks(self, ss_extra, start_nodes, symmetric):
         """The blocks ``ss_extra`` (3, 3, m) summed per free node of
@@ -407,7 +404,8 @@ class Tangent:
         """``K`` plus the symmetric 3x3 ``blocks`` (3, 3, k) on the diagonal
         blocks of ``nodes`` (k,) (entries of prescribed DOFs are dropped)."""
         if self.src is None:                   # the triangle: add its entries
-            assert self.pattern.lower_slot is not None, "node blocks before the factorization"
+            assert self.pattern.lower_slot is not None, \
+                "node blocks need the sources or the triangle's slots"
             fp = self.pattern.fpos[nodes]
             new = self._derived(None)
             new._upper = U = self._upper.copy()

@@ -383,21 +383,16 @@ class Problem:
         ms = ev.ms
         D = np.zeros((3, m.nnodes))
         D.reshape(-1)[self.free_flat] = du
+        k = ms.dN_dl.copy()
+        if taut is not None and len(taut):
+            k[taut] = self.EA[taut] / ms.l_star[taut]
+        k[m.peel_elem[ev.moving]] = 0.0       # (the return map takes their stiffness)
         if fast.enabled(m.nelems) and self.pattern is not None:   # one compiled pass
-            k = ms.dN_dl.copy()
-            if taut is not None and len(taut):
-                k[taut] = self.EA[taut] / ms.l_star[taut]
-            k[m.peel_elem[ev.moving]] = 0.0
             return self.pattern.at_free_dofs(fast.second_order_forces(ms, D, k, self.pattern))
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
         along = np.einsum('ij,ij->j', rel, ms.n)
         dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l
-        k = ms.dN_dl
-        if taut is not None and len(taut):
-            k = k.copy()
-            k[taut] = self.EA[taut] / ms.l_star[taut]
         F = k * dl2
-        F[m.peel_elem[ev.moving]] = 0.0
         return internal_forces(F, ms.n, m.t, m.nnodes)[self.free_comp,
                                                                   self.free_node]
 
