@@ -434,5 +434,16 @@ class Tangent:
             return y
         return self.full @ v
 
+    def antisymmetric_product(self, v):
+        """``(K - K^T) v / 2``: the antisymmetric diagonal blocks (moving
+        fronts under the paper's criterion) times ``v``; zeros when ``K`` is
+        symmetric."""
+        if self.symmetric:
+            return np.zeros_like(v)
+        self.upper                          # (splits off the antisymmetric part)
+        if self._asym is None or not len(self._asym[0]):
+            return np.zeros_like(v)
+        return self.pattern.node_block_product(*self._asym, v)
+
     def toarray(self):
         return self.full.toarray()

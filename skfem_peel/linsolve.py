@@ -34,6 +34,9 @@ from .errors import SolveError
 #: former ``restart=30``.
 GMRES_RESTART = 8
 GMRES_CYCLES = 20
+#: Splitting iterations (``x += M^-1 r`` with ``M`` the factored symmetric
+#: part) tried on a non-symmetric tangent before GMRES.
+SPLIT_ITER = 8
 
 
 def _have_qdldl():
@@ -163,22 +166,57 @@ class LinearSolver:
             du = self._qd.solve(rhs)
             self._last = _exact(self._qd.solve)
         else:
-            from scipy.sparse.linalg import LinearOperator, gmres
-
-            prec = LinearOperator(T.shape, matvec=self._qd.solve, dtype=float)
-            A = LinearOperator(T.shape, matvec=T.__matmul__, dtype=float)
-            du, info = gmres(A, rhs, M=prec, rtol=rtol, atol=0.0, restart=GMRES_RESTART,
-                             maxiter=GMRES_CYCLES)
-            if info != 0:
+            du = _nonsymmetric(self._qd.solve, T, rhs, rtol)
+            if du is None:
                 return None
-            self._last = lambda b, tol=None: gmres(
-                A, b, M=prec, rtol=rtol if tol is None else max(tol, rtol), atol=0.0,
-                restart=GMRES_RESTART, maxiter=GMRES_CYCLES)[0]
+            solve = self._qd.solve
+            self._last = lambda b, tol=None: _nonsymmetric(
+                solve, T, b, rtol if tol is None else max(tol, rtol))
         res = np.linalg.norm(T @ du - rhs)
         if not np.isfinite(res) or res > max(10 * rtol, 1e-10) * max(np.linalg.norm(rhs),
                                                                     1e-300):
             return None
         return du
+
+
+def _nonsymmetric(solve, T, b, rtol):
+    """``T x = b`` for ``T = M + S``, ``M`` its symmetric part (``solve``:
+    its factorization) and ``S`` its antisymmetric part, to the relative
+    residual ``rtol``; None when that fails.
+
+    First the splitting iteration ``x += M^-1 r``, whose new residual is
+    ``r = -S M^-1 r`` (``M`` solved exactly): one solve and a product with
+    ``S`` alone (for the paper's tangent the antisymmetric diagonal blocks of
+    the moving fronts' junctions, a few numbers) per iteration, and no
+    product with all of ``T``.  ``S`` is small next to ``M`` (the two
+    criteria agree to first order in strain), so it contracts by orders of
+    magnitude per solve.  Where it does not (``|r|`` falls by less than half)
+    GMRES preconditioned by ``M`` takes over from where it got to."""
+    bn = float(np.linalg.norm(b))
+    if bn == 0.0:
+        return np.zeros_like(b)
+    z = solve(b)
+    x = z.copy()
+    prev = bn
+    for _ in range(SPLIT_ITER):
+        r = -T.antisymmetric_product(z)
+        rn = float(np.linalg.norm(r))
+        if not np.isfinite(rn):
+            return None
+        if rn <= rtol * bn:
+            return x
+        if rn > 0.5 * prev:
+            break                       # not contracting: GMRES
+        prev = rn
+        z = solve(r)
+        x += z
+    from scipy.sparse.linalg import LinearOperator, gmres
+
+    prec = LinearOperator(T.shape, matvec=solve, dtype=float)
+    A = LinearOperator(T.shape, matvec=T.__matmul__, dtype=float)
+    x, info = gmres(A, b, x0=x, M=prec, rtol=rtol, atol=0.0, restart=GMRES_RESTART,
+                    maxiter=GMRES_CYCLES)
+    return x if info == 0 else None
 
 
 def _exact(solve):
@@ -201,6 +239,10 @@ class _Matrix:
 
     def __matmul__(self, v):
         return self.full @ v
+
+    def antisymmetric_product(self, v):
+        """``(K - K^T) v / 2``."""
+        return 0.5 * (self.full @ v - self.full.T @ v)
 
 
 def _superlu(K, rhs):

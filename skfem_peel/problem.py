@@ -413,13 +413,28 @@ class Problem:
         """Residual at the free DOFs of the forces ``EA / l* (l - l*)`` of
         ``members`` (slack: ``l < l*``): the offset of a slack member modelled
         as a taut spring that must first close its gap."""
-        m = self.model
         ms = ev.ms
-        F = np.zeros(m.nelems)
-        F[members] = self.EA[members] / ms.l_star[members] * (
-            ms.l[members] - ms.l_star[members])
-        return internal_forces(F, ms.n, m.t, m.nnodes)[self.free_comp,
-                                                                  self.free_node]
+        members = np.asarray(members)
+        l_star = ms.l_star[members]
+        F = self.EA[members] / l_star * (ms.l[members] - l_star)
+        return self.member_forces(members, F, ms.unit(members))
+
+    def member_forces(self, members: np.ndarray, F: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """Residual at the free DOFs of axial forces ``F`` (k,) along ``n``
+        (3, k) of a few ``members`` (``-F n`` at their starts, ``+F n`` at
+        their ends): no pass over the other members."""
+        t = self.model.t
+        p = self.pattern
+        assert p is not None, "no free DOF: no forces at free DOFs"
+        out = np.zeros(self.free.size)
+        for end, sign in ((t[0, members], -1.0), (t[1, members], 1.0)):
+            fp = p.fpos[end]
+            ok = fp >= 0
+            dofs = p.node_dofs[:, fp[ok]]                     # (3, k'), -1: prescribed
+            vals = sign * F[ok] * n[:, ok]
+            held = dofs >= 0
+            np.add.at(out, dofs[held], vals[held])
+        return out
 
     def place_prescribed(self, x: np.ndarray, tau: float) -> None:
         """Move the prescribed DOFs to their values at path parameter ``tau``."""

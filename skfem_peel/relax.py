@@ -234,9 +234,13 @@ class Relaxation:
         for S in self.colouring(nodes):
             E, own = self._gather(S)
             fm = self.free_mask[:, S]                   # (3, |S|)
-            for _ in range(iterations):
-                W0, g, H = self.local_state(x, S, E, own, l_p_n, detached, l_p)
-                cost += E.size
+            here = None          # the local state at x, if the last trial left it there
+            for k in range(iterations):
+                if here is None:
+                    here = self.local_state(x, S, E, own, l_p_n, detached, l_p)
+                    cost += E.size
+                W0, g, H = here
+                here = None
                 g = np.where(fm, g, 0.0)
                 gn = np.linalg.norm(g, axis=0)
                 if residual:
@@ -262,13 +266,23 @@ class Relaxation:
                 slope[bad] = 0.0
                 alpha = np.ones(S.size)
                 x0 = x[:, S].copy()
+                # a trial of an iteration with one after it is evaluated in full:
+                # where every node takes it, it is the next iteration's state
+                full = k + 1 < iterations
                 for _ls in range(8):
                     x[:, S] = x0 + alpha * d
-                    W1 = self.local_state(x, S, E, own, l_p_n, detached, l_p, True, residual)
+                    trial = self.local_state(x, S, E, own, l_p_n, detached, l_p,
+                                             not full, residual)
+                    W1 = trial if not full else (
+                        np.linalg.norm(np.where(fm, trial[1], 0.0), axis=0) if residual
+                        else trial[0])
                     cost += E.size
                     ok = (W1 - W0 <= SIGMA * alpha * slope) | (slope == 0)
                     if ok.all():
+                        if full:
+                            here = trial
                         break
                     alpha = np.where(ok, alpha, 0.5 * alpha)
-                x[:, S] = x0 + np.where(ok, alpha, 0.0) * d
+                if here is None:
+                    x[:, S] = x0 + np.where(ok, alpha, 0.0) * d
         return cost

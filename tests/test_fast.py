@@ -279,6 +279,14 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     kernel("numba")
     Fb = pb.second_order_forces(b, du, taut)
     np.testing.assert_allclose(Fb, Fa, rtol=1e-9, atol=1e-12 * np.abs(Fa).max())
+    # their gap forces (only their ends visited): the full assembly's
+    F = np.zeros(m.nelems)
+    F[taut] = pb.EA[taut] / a.ms.l_star[taut] * (a.ms.l[taut] - a.ms.l_star[taut])
+    want = internal_forces(F, a.ms.n, m.t, m.nnodes)[pb.free_comp, pb.free_node]
+    assert np.abs(want).max() > 0
+    for ev in (a, b):
+        np.testing.assert_allclose(pb.gap_forces(ev, taut), want, rtol=1e-10,
+                                   atol=1e-13 * np.abs(want).max())
 
 
 def test_detachment_runs_agree(kernel):

@@ -56,10 +56,13 @@ def test_indefinite_tangent_is_solved_or_falls_back_to_superlu():
     np.testing.assert_allclose(Z @ y, z, rtol=1e-12)
 
 
-def test_nonsymmetric_tangent_uses_gmres_on_the_true_system(monkeypatch):
-    """QDLDL factors the symmetric part; GMRES preconditioned with it solves
-    the true system (no SuperLU fallback), which the symmetric part alone
-    would not."""
+@pytest.mark.parametrize("scale, krylov", [(0.05, False), (3.0, True)])
+def test_nonsymmetric_tangent_solved_on_the_true_system(monkeypatch, scale, krylov):
+    """QDLDL factors the symmetric part; the splitting iteration (a slightly
+    non-symmetric matrix) or GMRES preconditioned with it (a strongly
+    non-symmetric one, where the splitting does not contract) solves the true
+    system (no SuperLU fallback), which the symmetric part alone would not;
+    a chord solve with the same factorization too."""
     import scipy.sparse.linalg as spla
 
     calls = []
@@ -70,14 +73,17 @@ def test_nonsymmetric_tangent_uses_gmres_on_the_true_system(monkeypatch):
         return real(*a, **k)
     monkeypatch.setattr(spla, "gmres", spy)
     K, b = _spd()
-    N = sps.random(K.shape[0], K.shape[0], density=0.02, random_state=3) * 0.05
-    K = (K + N).tocsr()                                # slightly non-symmetric
+    N = sps.random(K.shape[0], K.shape[0], density=0.02, random_state=3) * scale
+    K = (K + N - N.T).tocsr()                          # symmetric part: the SPD K
     ls = LinearSolver("qdldl")
-    x = ls.solve(K, b, symmetric=False)
-    assert calls and ls.fallbacks == 0
+    x = ls.solve(K, b, symmetric=False, rtol=1e-12)
+    assert bool(calls) == krylov and ls.fallbacks == 0
     np.testing.assert_allclose(K @ x, b, atol=1e-10)
     x_sym = spla.spsolve((0.5 * (K + K.T)).tocsc(), b)
     assert np.linalg.norm(K @ x_sym - b) > 1e-6 * np.linalg.norm(b)
+    c = np.arange(K.shape[0], dtype=float)
+    y = ls.resolve(c, rtol=1e-9)
+    assert np.linalg.norm(K @ y - c) <= 1e-8 * np.linalg.norm(c)
 
 
 def test_backends_agree_on_a_solve_and_bad_name_is_refused():
