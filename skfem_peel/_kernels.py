@@ -351,6 +351,13 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
 
 
 @_jit
+def add_at(flat, idx, du):  # pragma: no cover - compiled
+    """``flat[idx] += du`` (distinct ``idx``) in one pass."""
+    for k in range(idx.size):
+        flat[idx[k]] += du[k]
+
+
+@_jit
 def sym_matvec(indptr, indices, data, v, y):  # pragma: no cover - compiled
     """``y = (U + U^T - diag(U)) v`` for the upper triangle ``U`` in CSC
     form: the symmetric matrix's product in one pass over the triangle."""

@@ -145,6 +145,15 @@ def node_sums(fp, blocks, nfn):
     return rows[:k], sums[:k]
 
 
+def add_free(x, flat, du):
+    """``x`` (3, n) with ``du`` added at the flat positions ``flat``
+    (distinct), as a new C-ordered array: the copy, then one compiled pass
+    over ``du`` (NumPy's fancy-indexed ``+=`` gathers, adds and scatters)."""
+    out = x.copy(order="C")
+    _kernels().add_at(out.reshape(-1), flat, np.ascontiguousarray(du, dtype=float))
+    return out
+
+
 def sym_matvec(U, v):
     """``(U + U^T - diag(U)) v`` for the CSC upper triangle ``U`` of a
     symmetric matrix, compiled (one pass; scipy makes two and a diagonal)."""

@@ -444,6 +444,8 @@ class Problem:
 
     def add_free(self, x: np.ndarray, du: np.ndarray) -> np.ndarray:
         """``x`` with the free-DOF correction ``du`` added (a new array)."""
+        if fast.enabled(self.model.nelems):
+            return fast.add_free(x, self.free_flat, du)
         xt = x.copy(order="C")                      # (so that reshape is a view)
         xt.reshape(-1)[self.free_flat] += du
         return xt

@@ -328,3 +328,24 @@ def test_zero_length_member_stops_alike(kernel):
     assert a.status == b.status != "completed"
     assert a.n_increments == b.n_increments
     np.testing.assert_allclose(b.peel_length, a.peel_length, rtol=1e-12)
+
+
+def test_add_free_agrees(kernel):
+    """A trial's positions (the free-DOF correction added to a copy): the
+    compiled scatter is NumPy's, and the iterate's positions stay as they were."""
+    from skfem_peel.solver import Problem
+    m = sp.build.staple_pin(orientation="random", bc="II", seed=4)[0].compile()
+    pb = Problem(m, "paper", "slack")
+    rng = np.random.default_rng(1)
+    x = m.X + rng.normal(scale=0.1, size=m.X.shape)
+    x0 = x.copy()
+    du = rng.normal(size=pb.free.size)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = pb.add_free(x, du)
+    np.testing.assert_array_equal(out["numba"], out["numpy"])
+    np.testing.assert_array_equal(x, x0)
+    want = x0.copy()
+    want[pb.free_comp, pb.free_node] += du
+    np.testing.assert_array_equal(out["numpy"], want)
