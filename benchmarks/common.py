@@ -156,8 +156,8 @@ class Instrument:
     the assembly (``internal_forces``, ``Pattern.assemble`` and the gathers
     ``Tangent._gather`` that lay the values out for a solver, which run inside
     the linear solve and are moved to the assembly), the linear solve
-    (``LinearSolver.solve``: factorization + solve, with QDLDL's GMRES and
-    SuperLU fallbacks), plus ``Problem.evaluate`` / ``Problem.tangent`` as a
+    (``LinearSolver.solve``: factorization + solve, with QDLDL's splitting
+    iteration, GMRES and SuperLU fallbacks), plus ``Problem.evaluate`` / ``Problem.tangent`` as a
     whole.  Times are summed per category; ``calls`` counts the calls.
     """
 

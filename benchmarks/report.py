@@ -22,6 +22,10 @@ HERE = Path(__file__).resolve().parent
 TEMPLATE = HERE / "RESULTS.template.md"
 SECTION = re.compile(r"^<!-- section: ([\w ]+) -->\n", re.M)
 FL = common.FLOOR_NS_PER_MEMBER
+#: The iteration-cost issue's targets: ns per member per Newton iteration at
+#: the largest size of each window, and the fitted exponent over N >= 10^5.
+TARGET = {"onset": 3 * FL, "peeling": 300.0}
+EXPONENT = 1.05
 CALLS = ("member_state", "internal_forces", "tangent_blocks", "Pattern.assemble",
          "Tangent.gather", "return_map", "linear_solve")
 
@@ -123,16 +127,17 @@ def windows(sc, path):
             continue
         mr, N = runs[-1]["median_run"], runs[-1]["members"]
         x = mr["per_iteration"] / N * 1e9
-        goals.append((f"time per Newton iteration within 3x of the floor ({FL:g} ns/member): "
-                      f"{b}, {proto} window", f"{x:.0f} ns/member at N = {g(N)} = {x / FL:.1f}x "
-                      "the floor", "met" if x <= 3 * FL else f"missed by {x / (3 * FL):.2f}x"))
+        T = TARGET[proto]
+        goals.append((f"time per Newton iteration <= {T:g} ns/member ({T / FL:.0f}x the floor "
+                      f"of {FL:g}): {b}, {proto} window", f"{x:.0f} ns/member at N = {g(N)} = "
+                      f"{x / FL:.1f}x the floor", "met" if x <= T else f"missed by {x / T:.2f}x"))
         e, el = (scaling_fit([r for r in runs if r["members"] >= n]) for n in (1e3, 8e4))
         if e is not None:
             fits.append((f"cost per iteration linear in N: {b}, {proto} window",
                          f"fitted exponent {e:.2f} over N >= 10^3"
                          + (f", {el:.2f} over N >= 10^5" if el is not None else ""),
-                         "met (at most linear)" if (e if el is None else el) <= 1.1
-                         else "missed (superlinear)"))
+                         f"met (<= {EXPONENT:g})" if (e if el is None else el) <= EXPONENT
+                         else f"missed (> {EXPONENT:g})"))
         if proto == "onset" and (best is None or x < best[0]):
             best = (x, N, mr["per_iteration"])
         sp_ = mr["split_per_iteration"]
