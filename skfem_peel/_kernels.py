@@ -261,6 +261,8 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
     for it in range(maxiter):
         phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, x,
                            paper)
+        if tension_only and lam < 1.0:
+            phi, g = -jb, 0.0              # slack: no elastic energy released
         if phi > 0:
             lo = x
         else:

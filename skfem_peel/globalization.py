@@ -64,11 +64,12 @@ class Energy:
         a gap), ``K`` shifted by ``mu D`` (``D`` the axial stiffness at each
         DOF) until positive definite, so ``du`` lowers the energy."""
         K, rhs = _model(problem, it, taut)
+        convex = problem.convex(it.ev)          # positive definite by construction
         mu = self.mu
         while True:
             T = K if mu == 0.0 else K.shifted(mu * problem.D)
             try:
-                du, pd = problem.linear.solve_spd(T, rhs)
+                du, pd = problem.linear.solve_spd(T, rhs, convex=convex)
             except SolveError:
                 du, pd = None, False                 # singular (SuperLU)
             stats.factorizations += 1

@@ -87,25 +87,33 @@ class LinearSolver:
         self._last = _exact(lu.solve)
         return du
 
-    def solve_spd(self, K, rhs):
+    def solve_spd(self, K, rhs, convex=False):
         """Solve ``K du = rhs`` for a symmetric ``K`` that should be positive
         definite (the Hessian of a convex energy); returns ``(du, pd)``.
 
-        ``pd`` is True when the factorization proved ``K`` positive definite
-        (QDLDL: every pivot positive), False when it proved it is not (then
-        ``du`` is None: the caller shifts ``K``), None when the back end cannot
-        tell (SuperLU: the caller checks the curvature of ``du``).  A singular
-        ``K`` raises :class:`SolveError` with SuperLU.
+        ``pd`` is True when ``K`` is known to be positive definite, False when
+        the factorization proved it is not (then ``du`` is None: the caller
+        shifts ``K``), None when the back end cannot tell (SuperLU: the caller
+        checks the curvature of ``du``).  QDLDL proves it by the signs of the
+        pivots, which it copies out with all of L (``factors()``); with
+        ``convex`` (the caller knows ``K`` is positive definite by construction)
+        a descent direction, ``rhs . du > 0``, is taken as the confirmation and
+        the pivots are read only where it fails.  A singular ``K`` raises
+        :class:`SolveError` with SuperLU.
         """
         self.calls += 1
         self.factorizations += 1
         T = K if isinstance(K, Tangent) else _Matrix(K, True)
         self._last = None
         if self.backend == "qdldl":
-            if self._factor(T):
-                self._last = _exact(self._qd.solve)
-                return self._qd.solve(rhs), True
-            return None, False
+            if not self._factor(T, pivots=not convex):
+                return None, False
+            du = self._qd.solve(rhs)
+            if convex and not (np.all(np.isfinite(du)) and rhs @ du > 0) \
+                    and not self._positive_pivots():
+                return None, False
+            self._last = _exact(self._qd.solve)
+            return du, True
         du, lu = _superlu(T.full, rhs)
         self._last = _exact(lu.solve)
         return du, None
@@ -148,10 +156,17 @@ class LinearSolver:
                 self._key = key
             else:
                 self._qd.update(U, upper=True)
-            if not pivots:
-                return True
-            D = self._qd.factors()[1]
         except Exception:               # structurally singular, a zero pivot, ...
+            self._qd = None
+            return False
+        return self._positive_pivots() if pivots else True
+
+    def _positive_pivots(self) -> bool:
+        """Whether every pivot of the last QDLDL factorization is positive
+        (``factors()`` copies all of L to give them)."""
+        try:
+            D = self._qd.factors()[1]
+        except Exception:
             self._qd = None
             return False
         return bool(np.all(np.isfinite(D)) and np.all(D > 0))

@@ -72,16 +72,25 @@ def criterion(formulation):
                          f"{sorted(CRITERIA)}") from None
 
 
-def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
+def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, tension_only=False):
     """``phi(l_p)`` at fixed junction and ``g = dphi/dl_p`` (eq. 21-22).
 
     ``Jb`` and ``dJb`` are ``J b`` at the current front and its slope in
-    ``l_p`` (zero for a uniform substrate).
+    ``l_p`` (zero for a uniform substrate).  With ``tension_only`` a slack
+    member (``lambda_e < 1``) releases no elastic energy as it peels:
+    ``phi = -J b`` there (continuous at ``lambda_e = 1``), not the value of
+    the log-strain formula, which has spurious roots in compression (where
+    the front has run past its junction, ``c > lambda_e``).
     """
     l, n, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p)
     phi, f_lam, f_c = phi_fn(lam_e, c, EA, Jb)
     # d lambda_e / d l_p = (c - lambda_e) / l*,  d c / d l_p = (1 - c^2) / l
     g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJb
+    if tension_only:
+        slack = lam_e < 1.0
+        if slack.any():
+            phi = np.where(slack, -Jb, phi)
+            g = np.where(slack, -dJb, g)
     return phi, g
 
 
@@ -145,7 +154,7 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     while pos_of.size and it < maxiter:
         it += 1
         Jb, dJb = adhesion.Jb(mem, x)
-        phi, g = phi_and_slope(xs, Xe, npp, L0, x, ea, Jb, dJb, phi_fn)
+        phi, g = phi_and_slope(xs, Xe, npp, L0, x, ea, Jb, dJb, phi_fn, tension_only)
         pos = phi > 0
         lo = np.where(pos, x, lo)
         hi = np.where(pos, hi, x)
@@ -183,7 +192,7 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
         mem = members[idx]
         Jb, dJb = adhesion.Jb(mem, x)
         phi, _ = phi_and_slope(x_s[sl], X_e[sl], n_p[sl], l0[idx], x, EA[idx], Jb, dJb,
-                               phi_fn)
+                               phi_fn, tension_only)
         pinned = np.abs(phi) > 1e-9 * np.maximum(Jb, 1e-300)
         if np.any(pinned):
             snap = adhesion.snap(mem, bounds[0], bounds[1])

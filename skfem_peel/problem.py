@@ -373,6 +373,20 @@ class Problem:
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
 
+    def convex(self, ev: Evaluation) -> bool:
+        """Whether the tangent at ``ev`` is positive definite by construction:
+        the consistent formulation's incremental potential is convex in
+        ``(x, l_p)`` while every member's ``dN/dl >= 0`` (``lambda_e <= e``)
+        and ``J`` does not fall along the peel path (uniform substrates), so
+        its reduced Hessian is positive semidefinite, and the floors
+        (``regularization > 0``), substrate springs and shifts add positive
+        terms.  (The QDLDL path then need not copy its factor out to read
+        the pivots.)"""
+        if (self.formulation != "consistent" or self.regularization <= 0.0
+                or self.model.adhesion.any_profile):
+            return False
+        return bool(np.min(ev.ms.dN_dl, initial=0.0) >= 0.0)
+
     def second_order_forces(self, ev: Evaluation, du: np.ndarray, taut=None) -> np.ndarray:
         """Residual at the free DOFs that the step ``du`` adds at second order
         by lengthening members it turns: ``dN/dl |du_perp|^2 / (2 l)`` along

@@ -223,3 +223,41 @@ def test_example_refuses_what_its_loop_cannot_do():
         ex.compare(sp.build.double_peel("III", segments=2)[0])
     with pytest.raises(ValueError, match="bonded_length"):
         ex.compare(sp.build.staple_pin(bonded_length=5.0)[0])
+
+
+@pytest.mark.parametrize("compiled", [False, True])
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_return_map_has_no_root_in_compression(formulation, compiled):
+    """A front that has run past its junction (``c > lambda_e``) makes the
+    log-strain criterion positive again in compression; a slack strip releases
+    no energy, so the only root is the taut one.  Warm starts from far out
+    along the peel path (a previous iterate's) find it, the same root as a
+    scalar root-find of eq. 15 (or its consistent form) gives."""
+    from scipy.optimize import brentq
+    from skfem_peel.adhesion import Adhesion
+    from skfem_peel.peel import criterion, front_kinematics, return_map
+    if compiled:
+        pytest.importorskip("numba")
+    x_s = np.array([[0.0], [0.0], [1.2]])
+    X_e, n_p = np.zeros((3, 1)), np.array([[1.0], [0.0], [0.0]])
+    l0, EA, Jb = np.array([1.0]), np.array([1e4]), 0.01
+    phi_fn = criterion(formulation)
+
+    def lam_c(lp):
+        _, _, c, _, lam = front_kinematics(x_s, X_e, n_p, l0, np.array([lp]))
+        return lam[0], c[0]
+
+    def phi(lp):
+        lam, c = lam_c(lp)
+        return phi_fn(np.array([lam]), np.array([c]), EA, np.array([Jb]))[0][0]
+    taut_end = brentq(lambda lp: lam_c(lp)[0] - 1.0, 0.0, 10.0)     # lambda_e = 1
+    root = brentq(phi, 0.0, taut_end, xtol=1e-15, rtol=1e-15)
+    assert phi(300.0) > 0 and lam_c(300.0)[0] < 1       # the formula's compressive branch
+    ad = Adhesion(np.array([Jb]), np.array([1.0]))
+    for warm in (None, 20.0, 150.0, 300.0, 700.0):
+        lp, act, mov, _ = return_map(x_s, X_e, n_p, l0, np.zeros(1), EA, ad, np.array([0]),
+                                     phi_fn, tension_only=True, compiled=compiled,
+                                     l_p0=None if warm is None else np.array([warm]))
+        assert act[0] and mov[0]
+        assert lp[0] == pytest.approx(root, rel=1e-10), warm
+        assert lam_c(lp[0])[0] > 1.0

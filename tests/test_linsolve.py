@@ -56,6 +56,29 @@ def test_indefinite_tangent_is_solved_or_falls_back_to_superlu():
     np.testing.assert_allclose(Z @ y, z, rtol=1e-12)
 
 
+def test_convex_tangent_needs_no_pivot_copy():
+    """``solve_spd(convex=True)``: a positive definite K is confirmed by the
+    descent of its solution, without copying the factor out for the pivots;
+    where that fails (an indefinite K and a right-hand side along a negative
+    curvature) the pivots are read and K is reported not positive definite."""
+    K, b = _spd()
+    ls = LinearSolver("qdldl")
+    read = []
+    real = ls._positive_pivots
+    ls._positive_pivots = lambda: read.append(1) or real()
+    du, pd = ls.solve_spd(K, b, convex=True)
+    assert pd is True and not read
+    np.testing.assert_allclose(K @ du, b, atol=1e-12)
+    np.testing.assert_allclose(ls.resolve(2 * b), 2 * du, rtol=1e-12)
+    du, pd = ls.solve_spd(K, b)                        # the pivots proved
+    assert pd is True and len(read) == 1
+    w, V = np.linalg.eigh(K.toarray() - 6.0 * np.eye(K.shape[0]))
+    assert w[0] < 0
+    Kn = (K - sps.eye(K.shape[0]) * 6.0).tocsr()       # indefinite
+    du, pd = ls.solve_spd(Kn, V[:, 0], convex=True)    # b . K^-1 b = 1 / w[0] < 0
+    assert du is None and pd is False and len(read) == 2
+
+
 @pytest.mark.parametrize("scale, krylov", [(0.05, False), (3.0, True)])
 def test_nonsymmetric_tangent_solved_on_the_true_system(monkeypatch, scale, krylov):
     """QDLDL factors the symmetric part; the splitting iteration (a slightly
@@ -248,3 +271,38 @@ def test_evaluation_forces_on_demand_and_kept_errors():
     except SolveError as exc:
         kept = exc.kept()
     assert kept.__traceback__ is None and kept.status == "diverged"
+
+
+def test_problem_knows_when_its_tangent_is_positive_definite():
+    """Only the consistent formulation on a uniform substrate, with floors and
+    every member at dN/dl >= 0 (lambda_e <= e), certifies its tangent; the
+    certified tangents are positive definite (all eigenvalues > 0)."""
+    from skfem_peel.solver import Problem
+    from skfem_peel.adhesion import Profile
+
+    def evaluation(pb, x):
+        k = pb.model.npeel
+        return pb.evaluate(x.copy(), np.zeros(k), np.zeros(k, bool))
+
+    m = staple_pin(orientation="random", bc="II", contrast=10.0, seed=3)[0].compile()
+    x = m.X.copy()
+    x[2] += 0.5                                    # lifted: taut, fronts moving
+    pb = Problem(m, "consistent", "slack")
+    ev = evaluation(pb, x)
+    assert ev.moving.any() and pb.convex(ev)
+    assert np.linalg.eigvalsh(pb.tangent(ev.ms.geometry.x if ev.ms.lean else x,
+                                         ev).toarray()).min() > 0
+    assert not Problem(m, "paper", "slack").convex(ev)
+    assert not Problem(m, "consistent", "slack", regularization=0.0).convex(ev)
+    far = m.X.copy()
+    far[2] += 40.0                                 # beyond lambda_e = e somewhere
+    ev_far = evaluation(pb, far)
+    assert np.min(ev_far.ms.dN_dl) < 0 and not pb.convex(ev_far)
+    s = sp.Scene()
+    j = s.add_node([0.0, 0.0, 1.0])
+    s.add_peeling_strip(j, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=10.0, A=1.0, b=1.0,
+                        J=Profile([(0.0, 0.1), (100.0, 0.1)]))
+    s.prescribe(j, [0.0, 0.0, 1.0])
+    mp = s.compile()
+    pp = Problem(mp, "consistent", "slack")
+    assert not pp.convex(evaluation(pp, mp.X))

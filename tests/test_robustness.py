@@ -161,24 +161,8 @@ def test_node_pulled_through_the_substrate_stops_or_rests_on_it():
         assert res.positions[:, 2, info["apex"]].min() >= 0
 
 
-@pytest.mark.parametrize("name", ["fuzz_near_mechanism.json", "fuzz_detachment.toml"])
-def test_fuzzer_scenes_that_plain_newton_cannot_solve(name, monkeypatch):
-    """Two random networks the fuzzing suite found (consistent formulation,
-    segmented strips that go slack, a junction whose strips nearly lie in one
-    plane, a detachment): the energy Newton iteration does not converge even
-    with 8 cut-backs; its Levenberg-Marquardt fallback completes them, with
-    every junction in equilibrium."""
-    from skfem_peel import newton
-    path = Path(__file__).parent / "data" / name
-    scene, settings = sp.load_scene(path)
-    solver = dict(settings["solver"])
-    monkeypatch.setattr(newton, "DAMPED_ITER", 0)
-    assert sp.solve(scene, **solver).status == "diverged"
-    monkeypatch.setattr(newton, "DAMPED_ITER", 4)
-    res = sp.solve(scene, **solver)
-    assert res.ok, res.message
-    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
-    # equilibrium of every free node, assembled anew from the stored forces
+def _in_equilibrium(res):
+    """Every free node in equilibrium, assembled anew from the stored forces."""
     m = res.model
     x = res.positions[-1]
     d = x[:, m.t[1]] - x[:, m.t[0]]
@@ -187,6 +171,46 @@ def test_fuzzer_scenes_that_plain_newton_cannot_solve(name, monkeypatch):
     free[res.contact_nodes[-1]] = False
     scale = float(np.abs(res.axial_force[-1]).max())
     assert free.sum() > 0 and np.abs(F[:, free]).max() <= 1e-6 * scale + 1e-8
+
+
+def test_fuzzer_scene_that_plain_newton_cannot_solve(monkeypatch):
+    """A random network the fuzzing suite found (consistent formulation,
+    segmented strips that go slack, a junction whose strips nearly lie in one
+    plane): the energy Newton iteration does not converge even with 8
+    cut-backs; its Levenberg-Marquardt fallback completes it, with every
+    junction in equilibrium."""
+    from skfem_peel import newton
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_near_mechanism.json")
+    solver = dict(settings["solver"])
+    monkeypatch.setattr(newton, "DAMPED_ITER", 0)
+    assert sp.solve(scene, **solver).status == "diverged"
+    monkeypatch.setattr(newton, "DAMPED_ITER", 4)
+    res = sp.solve(scene, **solver)
+    assert res.ok, res.message
+    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
+    _in_equilibrium(res)
+
+
+def test_fuzzer_detachment_scene_was_a_spurious_peel_root(monkeypatch):
+    """A random network with a detachment that the fuzzing suite found
+    diverging (8 cut-backs, then only the Levenberg-Marquardt fallback
+    solved it).  The cause was the return map: warm-started from a previous
+    iterate's peel length, it converged to a root of the log-strain criterion
+    in compression (a slack strip "peeling", 12 times too far), whose tangent
+    is indefinite.  With slack strips releasing no energy
+    (:func:`skfem_peel.peel.phi_and_slope`) plain Newton solves it, every
+    junction in equilibrium and every moving front's strip taut."""
+    from skfem_peel import newton
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_detachment.toml")
+    monkeypatch.setattr(newton, "DAMPED_ITER", 0)
+    res = sp.solve(scene, **dict(settings["solver"]))
+    assert res.ok, res.message
+    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
+    _in_equilibrium(res)
+    m = res.model
+    grew = np.nonzero(res.peel_length[-1] > res.peel_length[-2])[0]
+    grew = grew[~res.detached[-1, grew]]
+    assert grew.size and np.all(res.axial_force[-1, m.peel_elem[grew]] > 0)
 
 
 @pytest.mark.xfail(strict=True, reason="known: the paper's criterion on segmented strips "
