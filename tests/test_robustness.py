@@ -213,15 +213,34 @@ def test_fuzzer_detachment_scene_was_a_spurious_peel_root(monkeypatch):
     assert grew.size and np.all(res.axial_force[-1, m.peel_elem[grew]] > 0)
 
 
-@pytest.mark.xfail(strict=True, reason="known: the paper's criterion on segmented strips "
-                   "near slack (interior nodes held by geometric stiffness only) stalls; "
-                   "found by the fuzzing suite, docs/robustness.md")
-@pytest.mark.parametrize("name", ["fuzz_paper_one_increment.toml", "fuzz_paper_stalls.toml"])
-def test_known_paper_failures_from_the_fuzzer(name):
-    """Strict: the day these complete, this fails and the marker must go."""
-    scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
-    res = sp.solve(scene, **dict(settings["solver"]))
+@pytest.mark.xfail(strict=True, reason="known: the paper's criterion stalls where a "
+                   "segmented strip is stretched beyond lambda_e = e (softening, in series "
+                   "with slack segments); found by the fuzzing suite, docs/robustness.md")
+def test_known_paper_failure_from_the_fuzzer():
+    """Strict: the day this completes, this fails and the marker must go.
+    The consistent formulation completes it."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_paper_stalls.toml")
+    solver = dict(settings["solver"])
+    assert sp.solve(scene, **dict(solver, formulation="consistent")).ok
+    res = sp.solve(scene, **solver)
     assert res.ok, res.message
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_fuzzer_scene_that_goes_slack_stops_or_completes(formulation):
+    """A random network the fuzzing suite kept as a paper failure: in one
+    increment (and in the first of 20) a segment goes into compression, so
+    ``tension_only="stop"`` stops, naming it, under both criteria, and
+    ``tension_only="slack"`` completes."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data"
+                                    / "fuzz_paper_one_increment.toml")
+    solver = dict(settings["solver"], formulation=formulation)
+    res = sp.solve(scene, **solver)
+    assert res.status == "slack", res.message
+    assert "went into compression" in res.message and "strip 1 segment 0" in res.message
+    res = sp.solve(scene, **dict(solver, tension_only="slack"))
+    assert res.ok, res.message
+    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
 
 
 def test_paper_start_from_the_consistent_solution_gives_the_same_path(monkeypatch):
