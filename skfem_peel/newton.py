@@ -323,12 +323,33 @@ def _paper_from_consistent(problem, state, tau, cfg, first, stats):
             ds *= 0.5
             if ds < 1.0 / 64:
                 raise SolveError(f"{first}; neither from the consistent solution nor by "
-                                 "continuation of the criterion", status=first.status) \
+                                 "continuation of the criterion"
+                                 + _beyond_e(problem, state, s_c), status=first.status) \
                     from None
             continue
         stats = stats.then(st)
         s_prev, done = s_new, s_next
     return s_prev, ev, stats
+
+
+def _beyond_e(problem, state, s_c) -> str:
+    """The hint for a paper-formulation failure whose consistent solution
+    stretches a member beyond ``lambda_e = e``: there the log-strain force
+    ``E A ln(lambda_e) / lambda_e`` falls as the member lengthens, and the
+    paper's Newton iteration (no potential to descend) has been seen to stall
+    on such states (the fuzzing suite); ``s_c``, the consistent solution of
+    the increment, exists."""
+    try:
+        ev = problem.evaluate(s_c.x.copy(), state.l_p, state.detached)
+        lam = np.where(ev.ms.slack, 0.0, ev.ms.lambda_e)
+    except Exception:               # (a hint only: never in the way of the error)
+        return ""
+    el = int(np.argmax(lam))
+    if not lam[el] > np.e:
+        return ""
+    return (f"; {problem.model.describe_elem(el)} is stretched to lambda_e = {lam[el]:.3g}"
+            " > e, where the log-strain force softens (formulation='consistent' solved "
+            "this increment)")
 
 
 def solve_increment(problem: Problem, state: State, tau: float, cfg: Settings) -> tuple:

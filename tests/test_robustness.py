@@ -7,6 +7,7 @@ soft scenes, and the rigid substrate.  A completed run has no NaN, no free
 node below the substrate and equilibrium at its free DOFs to the tolerance
 the solver reports.
 """
+import re
 from pathlib import Path
 
 import numpy as np
@@ -213,17 +214,33 @@ def test_fuzzer_detachment_scene_was_a_spurious_peel_root(monkeypatch):
     assert grew.size and np.all(res.axial_force[-1, m.peel_elem[grew]] > 0)
 
 
+_BEYOND_E = ["fuzz_paper_stalls.toml", "fuzz_paper_beyond_e.json"]
+
+
 @pytest.mark.xfail(strict=True, reason="known: the paper's criterion stalls where a "
-                   "segmented strip is stretched beyond lambda_e = e (softening, in series "
-                   "with slack segments); found by the fuzzing suite, docs/robustness.md")
-def test_known_paper_failure_from_the_fuzzer():
-    """Strict: the day this completes, this fails and the marker must go.
-    The consistent formulation completes it."""
-    scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_paper_stalls.toml")
+                   "segmented strip is stretched beyond lambda_e = e (the log-strain force "
+                   "softens); found by the fuzzing suite, docs/robustness.md")
+@pytest.mark.parametrize("name", _BEYOND_E)
+def test_known_paper_failures_from_the_fuzzer(name):
+    """Strict: the day these complete, this fails and the marker must go."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
+    res = sp.solve(scene, **dict(settings["solver"]))
+    assert res.ok, res.message
+
+
+@pytest.mark.parametrize("name", _BEYOND_E)
+def test_paper_failure_beyond_e_says_why(name):
+    """Those scenes: the consistent formulation completes them, and the
+    paper's run, as long as it fails, says which member is beyond
+    ``lambda_e = e`` and that the consistent formulation solved the increment."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
     solver = dict(settings["solver"])
     assert sp.solve(scene, **dict(solver, formulation="consistent")).ok
     res = sp.solve(scene, **solver)
-    assert res.ok, res.message
+    assert res.ok or re.search(r"strip \d+ segment \d+ is stretched to lambda_e = [\d.]+ > e, "
+                               r"where the log-strain force softens \(formulation="
+                               r"'consistent' solved this increment\)", res.message), res.message
+    assert "\n" not in res.message
 
 
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
