@@ -163,10 +163,20 @@ def windows(sc, path):
     est = dict(est="–", est_per_it="–", est_N="–", est_its="–", est_path_N="–", est_verdict="–")
     if best and path:            # time per iteration at the largest size x the path's iterations
         _, N, t = best
-        est.update(est=f"{t * n[-1]:.0f}", est_per_it=g(t), est_N=g(N), est_its=n[-1],
-                   est_path_N=g(path[-1]["members"]), est_verdict=(
-                       f"not evaluated: largest size measured N = {g(N)}" if N < 5e5 else
-                       "met" if t * n[-1] < 60 else f"missed by {t * n[-1] / 60:.2f}x or more"))
+        bound = t * n[-1]
+        big = large_paths()
+        # the estimate is a lower bound: it can show the goal missed, never met;
+        # a measured run at >= 10^6 members (solver_large.py) decides
+        verdict = (f"not evaluated: largest size measured N = {g(N)}" if N < 5e5 else
+                   f"missed by {bound / 60:.2f}x or more" if bound >= 60 else
+                   "not established by the estimate (a lower bound below 60 s)")
+        if big:
+            d = min(big, key=lambda d: d["seconds"])
+            verdict = ("met" if d["seconds"] < 60 else f"missed by {d['seconds'] / 60:.0f}x") + (
+                f": measured {d['seconds']:.0f} s, {d['iterations']} Newton iterations "
+                f"({d['formulation']}, N = {g(d['members'])}, `solver_large.py`, section 4)")
+        est.update(est=f"{bound:.0f}", est_per_it=g(t), est_N=g(N), est_its=n[-1],
+                   est_path_N=g(path[-1]["members"]), est_verdict=verdict)
     return dict(
         est, goals_rows=rows(goals + fits), split_rows=rows(split), phase_rows=rows(phase),
         call_rows=rows(calls), peeling_fallbacks=sum(f for _, f, _ in ratios),
@@ -174,6 +184,17 @@ def windows(sc, path):
         phase_verdict="about the same" if ratios and max(ratios)[0] <= 1.2 else "dearer",
         path_trend="grow with N" if n and n == sorted(n) and n[-1] > n[0] else "vary with N",
         path_its=", ".join(f"{i} at N = {g(r['members'])}" for i, r in zip(n, path)) or "–")
+
+
+def large_paths():
+    """The completed 20-increment paths at >= 10^6 members that
+    ``solver_large.py`` recorded (``solver_large_L*_*.json``)."""
+    out = []
+    for f in sorted(HERE.glob("solver_large_L*_*.json")):
+        d = json.loads(f.read_text())
+        if d.get("members", 0) >= 1e6 and d.get("status") == "completed":
+            out.append(d)
+    return out
 
 
 def _repeats(r):
