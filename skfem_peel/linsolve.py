@@ -210,8 +210,7 @@ def _nonsymmetric(solve, T, b, rtol):
     bn = float(np.linalg.norm(b))
     if bn == 0.0:
         return np.zeros_like(b)
-    z = solve(b)
-    x = z.copy()
+    x = z = solve(b)
     prev = bn
     for _ in range(SPLIT_ITER):
         r = -T.antisymmetric_product(z)
@@ -224,7 +223,7 @@ def _nonsymmetric(solve, T, b, rtol):
             break                       # not contracting: GMRES
         prev = rn
         z = solve(r)
-        x += z
+        x += z                          # (x is the first z: not read again)
     from scipy.sparse.linalg import LinearOperator, gmres
 
     prec = LinearOperator(T.shape, matvec=solve, dtype=float)

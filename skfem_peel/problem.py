@@ -431,23 +431,25 @@ class Problem:
         members = np.asarray(members)
         l_star = ms.l_star[members]
         F = self.EA[members] / l_star * (ms.l[members] - l_star)
-        return self.member_forces(members, F, ms.unit(members))
+        return self.member_forces(members, F * ms.unit(members))
 
-    def member_forces(self, members: np.ndarray, F: np.ndarray, n: np.ndarray) -> np.ndarray:
-        """Residual at the free DOFs of axial forces ``F`` (k,) along ``n``
-        (3, k) of a few ``members`` (``-F n`` at their starts, ``+F n`` at
-        their ends): no pass over the other members."""
+    def member_forces(self, members: np.ndarray, f: np.ndarray,
+                      out: Optional[np.ndarray] = None) -> np.ndarray:
+        """Residual at the free DOFs of the axial force vectors ``f`` (3, k),
+        ``N n``, of a few ``members`` (``-f`` at their starts, ``+f`` at their
+        ends): no pass over the other members.  With ``out`` (a free-DOF
+        vector) they are added to it."""
         t = self.model.t
         p = self.pattern
         assert p is not None, "no free DOF: no forces at free DOFs"
-        out = np.zeros(self.free.size)
+        if out is None:
+            out = np.zeros(self.free.size)
         for end, sign in ((t[0, members], -1.0), (t[1, members], 1.0)):
             fp = p.fpos[end]
             ok = fp >= 0
             dofs = p.node_dofs[:, fp[ok]]                     # (3, k'), -1: prescribed
-            vals = sign * F[ok] * n[:, ok]
             held = dofs >= 0
-            np.add.at(out, dofs[held], vals[held])
+            np.add.at(out, dofs[held], sign * f[:, ok][held])
         return out
 
     def place_prescribed(self, x: np.ndarray, tau: float) -> None:

@@ -193,14 +193,7 @@ class Relaxation:
         new = member_state(x, m.t[:, E], m.l0[E], pb.EA[E], lp_e, off)
         # the residual's change at the members' ends: -N n at starts, +N n at ends
         dF = new.N * new.n - old.N[E] * geo.n(old.l[E], E)
-        g = ev.g.copy()
-        pat = pb.pattern
-        for ends, sign in ((m.t[0, E], -1.0), (m.t[1, E], 1.0)):
-            fp = pat.fpos[ends]
-            ok = fp >= 0
-            nd = pat.node_dofs[:, fp[ok]]
-            keep = nd >= 0
-            np.add.at(g, nd[keep], sign * dF[:, ok][keep])
+        g = pb.member_forces(E, dF, out=ev.g.copy())
         arrays = []
         for a, b in ((old.l, new.l), (old.N, new.N), (old.dN_dl, new.dN_dl),
                      (old.slack, new.slack)):
