@@ -38,7 +38,10 @@ import numpy as np  # noqa: E402
 def member_model_error(problem, it, trial, step):
     """``dPhi_e - q_e`` per member for the step ``step`` (free DOFs) from
     ``it`` to ``trial``: the actual change of each member's energy (its
-    adhesion included) less its second-order model at ``it``."""
+    adhesion included) less its second-order Taylor model at ``it`` (the
+    quadratic form of :func:`skfem_peel.truss.tangent_blocks` without the
+    tangent's regularization floor, which is not in the energy: so the error
+    falls as ``h^3`` with the step where no kink is crossed)."""
     from skfem_peel.truss import peel_tangent_correction
     m = problem.model
     D = np.zeros((3, m.nnodes))
@@ -63,7 +66,7 @@ def member_model_error(problem, it, trial, step):
     return d - q
 
 
-def _kind(problem, it, trial, e, peel, mv0, mv1):
+def _kind(it, trial, e, peel, mv0, mv1):
     s0, s1 = it.ev.slack[e], trial.ev.slack[e]
     return dict(kind=("P" if peel[e] else "M") + ("s" if s0 else "t") + ("s" if s1 else "t")
                 + ("m" if mv0[e] else "-") + ("m" if mv1[e] else "-"),
@@ -73,13 +76,13 @@ def _kind(problem, it, trial, e, peel, mv0, mv1):
 def observe(max_rejections, wave):
     """Wrap the line search and the energy merit's test; returns the records."""
     from skfem_peel import globalization, newton
-    rec = dict(steps=[], rejections=[], increment=[0])
+    rec = dict(steps=[], rejections=[], solve=[0])
     search = newton.line_search
     accepts = globalization.Energy.accepts
 
     def line_search(problem, state, it, du, merit, cfg, stats, **kw):
         if stats.iterations == 0:
-            rec["increment"][0] += 1          # a new Newton solve (an increment, or its retry)
+            rec["solve"][0] += 1          # a new Newton solve (an increment, or its retry)
         new = search(problem, state, it, du, merit, cfg, stats, **kw)
         a, b = it.ev.moving, new.ev.moving
         sa, sb = it.ev.slack, new.ev.slack
@@ -88,7 +91,7 @@ def observe(max_rejections, wave):
         ratio = new.norm / it.norm if it.norm > 0 else 0.0
         cls = ("wave" if starts + stops + tightened + slackened > wave else
                "quadratic" if ratio < 0.05 else "slow" if ratio > 0.3 else "fast")
-        rec["steps"].append(dict(solve=rec["increment"][0], iteration=stats.iterations + 1,
+        rec["steps"].append(dict(solve=rec["solve"][0], iteration=stats.iterations + 1,
                                  residual=[it.norm, new.norm], starts=starts, stops=stops,
                                  slack_to_taut=tightened, taut_to_slack=slackened,
                                  cuts=stats.cuts, corrections=stats.corrections, cls=cls))
@@ -111,12 +114,12 @@ def observe(max_rejections, wave):
             mv1 = np.zeros(m.nelems, bool)
             mv1[m.peel_elem[trial.ev.moving]] = True
             rec["rejections"].append(dict(
-                solve=rec["increment"][0], energy_change=it.energy_change(trial),
+                solve=rec["solve"][0], energy_change=it.energy_change(trial),
                 first_order=float(dec), model_error=float(np.sum(err)),
                 members_50=int(np.searchsorted(c, 0.5 * total)) + 1 if total > 0 else 0,
                 members_90=int(np.searchsorted(c, 0.9 * total)) + 1 if total > 0 else 0,
                 slack_to_taut=int(np.sum(it.ev.slack & ~trial.ev.slack)),
-                worst=[_kind(problem, it, trial, int(e), peel, mv0, mv1) for e in order[:5]]))
+                worst=[_kind(it, trial, int(e), peel, mv0, mv1) for e in order[:5]]))
         return ok
 
     newton.line_search = line_search
