@@ -189,16 +189,20 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
 
 
 @_jit
-def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper,
+def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper,
                     out):  # pragma: no cover - compiled
     """:func:`skfem_peel.truss.peel_tangent_correction` member by member:
-    ``out[k, 3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26)."""
+    row ``r`` is peeling member ``k = p_col[r]`` (its ``X_e``, ``n_p``,
+    ``l0``, ``l_p``, ``EA``, ``Jb``, ``dJb``) at the junction ``x[:, s_col[r]]``,
+    ``out[r, 3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26)."""
     d = np.empty(3)
     q = np.empty(3)
-    for k in range(l_p.size):
+    for r in range(p_col.size):
+        k = p_col[r]
+        s = s_col[r]
         lp = l_p[k]
         for i in range(3):
-            d[i] = X_e[i, k] + lp * n_p[i, k] - x_s[i, k]         # eq. 8
+            d[i] = X_e[i, k] + lp * n_p[i, k] - x[i, s]             # eq. 8
         ln = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         c = (n_p[0, k] * d[0] + n_p[1, k] * d[1] + n_p[2, k] * d[2]) / ln
         ls = l0[k] + lp                                         # eq. 11
@@ -216,7 +220,7 @@ def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper,
             dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
             for j in range(3):
                 dlp = (f_lam / ls * d[j] + f_c / ln * q[j]) / g   # eq. 26
-                out[k, 3 * i + j] = dr * dlp
+                out[r, 3 * i + j] = dr * dlp
 
 
 @_jit

@@ -112,12 +112,18 @@ class Adhesion:
         for _, ix in self.groups:
             self.profiled[ix] = True
         self.any_profile = bool(self.groups)
+        self._uniform = None              # Jb_all of a uniform substrate
 
     def Jb_all(self, l_p):
         """:meth:`Jb` of every peeling member (no index arrays on a uniform
         substrate)."""
         if not self.any_profile:
-            return self.J_const * self.b, np.zeros(l_p.shape)
+            if self._uniform is None or self._uniform[0].shape != l_p.shape:   # (made once)
+                Jb, dJb = np.broadcast_arrays(self.J_const * self.b, np.zeros(l_p.shape))
+                self._uniform = (np.array(Jb), np.array(dJb))
+                for a in self._uniform:
+                    a.setflags(write=False)
+            return self._uniform
         return self.Jb(np.arange(l_p.size), l_p)
 
     def Jb(self, members, l_p):

@@ -124,15 +124,18 @@ def tangent_lower(ms, N_floor, pattern, data):
                             data)
 
 
-def peel_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, paper):
-    """:func:`skfem_peel.truss.peel_tangent_correction` of every member
-    given, compiled: ``(3, 3, m)`` (a view of an ``(m, 9)`` array)."""
-    m = l_p.size
+def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper):
+    """:func:`skfem_peel.truss.peel_tangent_correction` of the peeling
+    members ``p_col`` at the junctions ``x[:, s_col]``, compiled, every
+    array read in place: ``(3, 3, len(p_col))`` (a view of an ``(m, 9)``
+    array)."""
+    m = p_col.size
     out = np.empty((m, 9))
     c = np.ascontiguousarray
-    _kernels().peel_correction(c(x_s, dtype=float), c(X_e, dtype=float), c(n_p, dtype=float),
-                               c(l0, dtype=float), c(l_p, dtype=float), c(EA, dtype=float),
-                               c(Jb, dtype=float), c(dJb, dtype=float), bool(paper), out)
+    _kernels().peel_correction(c(x, dtype=float), c(s_col), c(X_e, dtype=float),
+                               c(n_p, dtype=float), c(p_col), c(l0, dtype=float),
+                               c(l_p, dtype=float), c(EA, dtype=float), c(Jb, dtype=float),
+                               c(dJb, dtype=float), bool(paper), out)
     return out.T.reshape(3, 3, m)
 
 

@@ -362,13 +362,13 @@ class Problem:
         corr, nodes = None, None
         idx = np.nonzero(ev.moving)[0]
         if idx.size:
-            Jb, dJb = m.adhesion.Jb(idx, ev.l_p[idx])
-            sel = (slice(None), idx)
+            # (whole arrays: the compiled kernel reads the moving fronts' entries in place)
+            Jb, dJb = m.adhesion.Jb_all(ev.l_p)
             nodes = self.start_p[idx]
-            corr = peel_tangent_correction(np.take(x, nodes, axis=1), m.X_e[sel], m.n_p[sel],
-                                           self.l0_p[idx], ev.l_p[idx], self.EA_p[idx], Jb,
-                                           dJb, self.phi_fn, np.arange(idx.size),
-                                           compiled=fast.enabled(m.nelems))
+            corr = peel_tangent_correction(x, m.X_e, m.n_p, self.l0_p, ev.l_p, self.EA_p, Jb,
+                                           dJb, self.phi_fn, idx,
+                                           compiled=fast.enabled(m.nelems),
+                                           starts=self.start_p)
         symmetric = corr is None or self.formulation == "consistent"
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)

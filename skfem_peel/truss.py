@@ -237,7 +237,7 @@ def tangent_blocks(ms: MemberState, N_floor: float) -> np.ndarray:
 
 
 def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
-                            compiled=None):
+                            compiled=None, starts=None):
     """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
 
     With the front moving, ``l_p`` depends on the junction position through
@@ -247,7 +247,10 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
     iterate: returns their blocks ``(3, 3, len(idx))``.  ``Jb``, ``dJb``:
     ``J b`` at the front and its slope in ``l_p`` (patterned substrates).
     ``compiled``: whether the compiled kernel may serve (None: by the
-    number of members, :func:`skfem_peel.fast.enabled`).
+    number of members, :func:`skfem_peel.fast.enabled`).  ``starts``: the
+    junction node of every member, ``x_s`` then being the positions of all
+    nodes (``(3, nnodes)``: nothing gathered for the compiled kernel, which
+    reads every array in place).
     """
     idx = np.nonzero(active)[0] if active.dtype == bool else np.asarray(active)
     if idx.size == 0:
@@ -257,9 +260,10 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
         compiled = fast.enabled(idx.size)
     if phi_fn in (phi_paper, phi_consistent) and compiled:
         # the same, compiled
-        return fast.peel_correction(x_s[sl], X_e[sl], n_p[sl], l0[idx], l_p[idx], EA[idx],
-                                    Jb[idx], dJb[idx], phi_fn is phi_paper)
-    l, n, c, l_star, lam_e = front_kinematics(x_s[sl], X_e[sl], n_p[sl],
+        return fast.peel_correction(x_s, idx if starts is None else starts[idx], X_e, n_p,
+                                    idx, l0, l_p, EA, Jb, dJb, phi_fn is phi_paper)
+    x_s = x_s[sl] if starts is None else np.take(x_s, starts[idx], axis=1)
+    l, n, c, l_star, lam_e = front_kinematics(x_s, X_e[sl], n_p[sl],
                                               l0[idx], l_p[idx])
     ea = EA[idx]
     eps = np.log(lam_e)

@@ -201,6 +201,16 @@ def test_peel_correction_and_node_sums_match_numpy(formulation, kernel):
     assert b.shape == a.shape == (3, 3, args[-1].size)
     np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-14 * np.abs(a).max())
 
+    # junctions read in place from all node positions (``starts``): the
+    # blocks of the same junctions gathered first
+    starts = m.t[0, pe]
+    x = m.X + rng.normal(scale=0.3, size=m.X.shape) + [[0], [0], [0.8]]
+    ref = peel_tangent_correction(x[:, starts], *args[1:])
+    for name in ("numpy", "numba"):
+        kernel(name)
+        got = peel_tangent_correction(x, *args[1:], starts=starts)
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-14 * np.abs(ref).max())
+
     pat = Pattern(m.t, m.dof, m.free_dofs, m.dof.size, full=False)
     nodes = m.t[0, pe[args[-1]]]
     nodes[0] = m.t[1, pe[0]]                             # a front node: prescribed, skipped
