@@ -21,6 +21,12 @@ step:
   optimization): the step is tried with its second-order correction, the
   forces of those elongations solved with the same factorization.
 
+The first of them is often foreseeable without a trial: a junction held by no
+stiff member (its taut members are all moving fronts, the rest slack) is a
+mechanism of the model, and the slack members that its out-of-balance force
+pulls taut are modelled taut from the first direction on
+(:func:`unheld_slack`), which saves the doomed trial and its refactorization.
+
 A watchdog (one Newton step of grace for a rejected step) is available as
 :data:`WATCHDOG`, off by default.  Every decision is logged (DEBUG).
 """
@@ -42,6 +48,9 @@ MAX_CORRECTIONS = 1
 WATCHDOG = False
 #: Whether a rejected full step is tried with its second-order correction.
 SOC = True
+#: Whether the first direction of a step models as taut the slack members
+#: that catch a junction the model leaves unheld (:func:`unheld_slack`).
+ANTICIPATE = True
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -231,6 +240,50 @@ def _next_shift(mu: float, stats: Stats) -> float:
     return mu
 
 
+def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
+    """Slack members that the Newton step from ``it`` will make taut,
+    foreseen from ``it`` alone (no trial, no solve).
+
+    A free junction whose members are all slack or peeling fronts that move
+    (a moving front keeps its force, so eq. 26 takes its axial stiffness
+    away) is held in the quadratic model only by the geometric stiffness of
+    those fronts' small forces and the tangent's floor: the Newton step
+    throws it along its out-of-balance force ``-r`` until, far beyond its
+    rest length, one of its slack members catches it.  Returned: the
+    ordinary slack members at such junctions whose length that motion
+    increases (indices, possibly empty), to be modelled as taut springs with
+    their gap (:meth:`Problem.tangent`, :meth:`Problem.gap_forces`) as the
+    line search's remodel would after the doomed trial.
+    """
+    m = problem.model
+    ev = it.ev
+    none = np.zeros(0, np.int64)
+    p = problem.pattern
+    if not problem.slack or p is None or not ev.slack.any():
+        return none
+    stiff = ~ev.slack
+    stiff[problem.peel_run] &= ~(ev.moving | ev.detached)     # (detached: carry nothing)
+    nn = m.nnodes
+    held = np.bincount(m.t[0], stiff, minlength=nn) + np.bincount(m.t[1], stiff, minlength=nn)
+    unheld = (held == 0) & (p.fpos >= 0)
+    if not unheld.any():
+        return none
+    t0, t1 = m.t
+    e = np.nonzero(ev.slack & (problem.peel_of < 0) & (unheld[t0] | unheld[t1]))[0]
+    if e.size == 0:
+        return none
+    # each unheld end moves along -r: does the member lengthen?
+    d = np.take(it.x, t1[e], axis=1) - np.take(it.x, t0[e], axis=1)
+    s = np.zeros(e.size)
+    for ends, sign in ((t1[e], 1.0), (t0[e], -1.0)):
+        fp = p.fpos[ends]
+        at = unheld[ends]
+        dofs = p.node_dofs[:, fp[at]]                      # (3, k), -1: prescribed
+        F = np.where(dofs >= 0, -it.r[np.maximum(dofs, 0)], 0.0)
+        s[at] += sign * np.einsum('ij,ij->j', d[:, at], F)
+    return e[s > 0]
+
+
 class Stalled(Exception):
     """The line search found no step that lowers the merit function."""
 
@@ -241,17 +294,19 @@ def _capped(du: np.ndarray, cfg: Settings) -> np.ndarray:
 
 
 def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
-                merit, cfg: Settings, stats: Stats, watchdog: bool = True) -> Iterate:
+                merit, cfg: Settings, stats: Stats, watchdog: bool = True,
+                taut=None) -> Iterate:
     """The next iterate along the Newton direction ``du`` (see the module
     docstring): the full step, recomputed up to :data:`MAX_CORRECTIONS` times
     for slack members it makes taut again, given one Newton step of grace
     (``watchdog``), then cut back (step lengths from a quadratic model of the
     merit, kept in ``[alpha / 10, alpha / 2]``) until the merit decreases
-    sufficiently (Armijo)."""
+    sufficiently (Armijo).  ``taut``: slack members ``du`` already models as
+    taut (:func:`first_direction`)."""
     du = _capped(du, cfg)
     free = problem.free_flat
     alpha = 1.0
-    taut = np.zeros(0, np.int64)
+    taut = np.zeros(0, np.int64) if taut is None else taut
     corrections = MAX_CORRECTIONS
     if hasattr(merit, "start_search"):
         merit.start_search(problem, du)
@@ -303,6 +358,21 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         alpha = new
         if alpha < ALPHA_MIN:
             raise Stalled()
+
+
+def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple:
+    """The Newton direction of a step and the slack members it models as
+    taut: those of :func:`unheld_slack` (with :data:`ANTICIPATE`), unless
+    modelling them so gives no descent direction of the energy."""
+    taut = unheld_slack(problem, it) if ANTICIPATE else np.zeros(0, np.int64)
+    if taut.size:
+        du = merit.direction(problem, it, stats, taut)
+        if merit.name != "energy" or float(it.g @ du) < 0:
+            stats.anticipated += 1
+            logger.debug("%d slack members of junctions held by no stiff member modelled "
+                         "taut in the first direction", taut.size)
+            return du, taut
+    return merit.direction(problem, it, stats), None
 
 
 def _second_order_correction(problem, state, it, trial, du, taut, stats):

@@ -28,6 +28,7 @@ class Stats:
     cuts: int = 0                # line-search step reductions
     shifts: int = 0              # tangent shifted (not positive definite / singular)
     corrections: int = 0         # full steps recomputed with members taut again
+    anticipated: int = 0         # first directions with slack members modelled taut
     watchdog: int = 0            # rejected full steps given a Newton step of grace
     second_order: int = 0        # second-order corrections tried
     local: int = 0               # member evaluations of local relaxations
@@ -37,7 +38,8 @@ class Stats:
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "watchdog", "second_order", "local", "restarts", "cutbacks")
+               "corrections", "anticipated", "watchdog", "second_order", "local", "restarts",
+               "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""

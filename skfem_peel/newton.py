@@ -41,7 +41,8 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import SolveError
-from .globalization import Damped, Energy, Natural, Residual, Stalled, line_search
+from .globalization import Damped, Energy, Natural, Residual, Stalled, first_direction, \
+    line_search
 from .iterate import Iterate, Summary, Settings, Stats, iterate, tolerance
 from .peel import blend, phi_consistent
 from .problem import Problem, State
@@ -187,10 +188,10 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
                 and it.norm > 0.5 * stats.residuals[-1 - patience]):
             raise SolveError(f"no progress in {patience} iterations (residual "
                              f"{it.norm:.3e})", status="diverged")
-        du = merit.direction(problem, it, stats)
+        du, taut = first_direction(problem, it, merit, stats)
         cuts = stats.cuts
         try:
-            it = line_search(problem, state, it, du, merit, cfg, stats)
+            it = line_search(problem, state, it, du, merit, cfg, stats, taut=taut)
             problem.linear.release()        # (the tangent is not held past its search)
             if hasattr(merit, "after_step"):
                 merit.after_step(stats.cuts > cuts)
