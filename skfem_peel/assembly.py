@@ -183,12 +183,18 @@ class Pattern:
         if not self.has_full:
             self._build(*self._args, full=True, lower=False)
 
+    def node_values(self, v, rows):
+        """The entries ``(3, k)`` of the free-DOF vector ``v`` at the free
+        nodes ``rows`` (positions in ``fpos`` order), 0 at prescribed DOFs."""
+        nd = self.node_dofs[:, rows]                          # (3, k), -1: prescribed
+        return np.where(nd >= 0, v[nd], 0.0)
+
     def node_block_product(self, rows, blocks, v, out=None):
         """``B v`` for 3x3 ``blocks`` (k, 9) on the diagonal blocks of the
         distinct free nodes ``rows`` (positions in ``fpos`` order; entries of
         prescribed DOFs dropped); with ``out``, added to it."""
         nd = self.node_dofs[:, rows]                          # (3, k)
-        vn = np.where(nd >= 0, v[nd], 0.0)
+        vn = self.node_values(v, rows)
         y = np.einsum('kij,jk->ik', blocks.reshape(-1, 3, 3), vn)
         if out is None:
             out = np.zeros_like(v)

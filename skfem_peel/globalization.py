@@ -276,10 +276,8 @@ def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
     d = np.take(it.x, t1[e], axis=1) - np.take(it.x, t0[e], axis=1)
     s = np.zeros(e.size)
     for ends, sign in ((t1[e], 1.0), (t0[e], -1.0)):
-        fp = p.fpos[ends]
         at = unheld[ends]
-        dofs = p.node_dofs[:, fp[at]]                      # (3, k), -1: prescribed
-        F = np.where(dofs >= 0, -it.r[np.maximum(dofs, 0)], 0.0)
+        F = -p.node_values(it.r, p.fpos[ends[at]])
         s[at] += sign * np.einsum('ij,ij->j', d[:, at], F)
     return e[s > 0]
 
