@@ -31,6 +31,7 @@ A watchdog (one Newton step of grace for a rejected step) is available as
 :data:`WATCHDOG`, off by default.  Every decision is logged (DEBUG).
 """
 import logging
+from typing import NamedTuple, Optional
 
 import numpy as np
 
@@ -51,6 +52,9 @@ SOC = True
 #: Whether the first direction of a step models as taut the slack members
 #: that catch a junction the model leaves unheld (:func:`unheld_slack`).
 ANTICIPATE = True
+#: Whether a trial whose rejection the energy of the slack members it makes
+#: taut proves (:func:`certain_rejection`) is skipped, not evaluated.
+FORESEE = True
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -300,7 +304,9 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     (``watchdog``), then cut back (step lengths from a quadratic model of the
     merit, kept in ``[alpha / 10, alpha / 2]``) until the merit decreases
     sufficiently (Armijo).  ``taut``: slack members ``du`` already models as
-    taut (:func:`first_direction`)."""
+    taut (:func:`first_direction`).  A trial whose rejection is certain
+    (:func:`certain_rejection`) is not evaluated: the search goes on from
+    what proves it."""
     du = _capped(du, cfg)
     free = problem.free_flat
     alpha = 1.0
@@ -310,52 +316,125 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         merit.start_search(problem, du)
     while True:
         trial = None                # a rejected trial is not held while the next is made
-        trial = iterate(problem, state, problem.add_free(it.x, alpha * du), stats,
-                        l_p0=it.ev.l_p)
-        if trial.finite():
-            # alpha du, unless the substrate's contact projected nodes onto it
-            step = (np.take(trial.x, free) - np.take(it.x, free) if problem.contact
-                    else alpha * du)
+        step = alpha * du
+        proof = certain_rejection(problem, it, step, merit) if alpha == 1.0 else None
+        if proof is None:
+            trial = iterate(problem, state, problem.add_free(it.x, step), stats,
+                            l_p0=it.ev.l_p)
+            if not trial.finite():
+                alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+                continue
+            if problem.contact:      # (the contact projected nodes onto the substrate)
+                step = np.take(trial.x, free) - np.take(it.x, free)
             dec = merit.decrease(it, trial, step)
             if merit.accepts(it, trial, step, dec, alpha):
                 return trial
-            if alpha == 1.0:
-                new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
-                if new_taut.size and corrections > 0:
-                    corrections -= 1
-                    taut = np.union1d(taut, new_taut)
-                    du1 = _capped(merit.direction(problem, it, stats, taut), cfg)
-                    if merit.name != "energy" or float(it.g @ du1) < 0:
-                        stats.corrections += 1
-                        logger.debug("full step rejected: %d slack members become "
-                                     "taut; recomputed with them taut", new_taut.size)
-                        du = du1
-                        if hasattr(merit, "start_search"):
-                            merit.start_search(problem, du)
-                        continue
-                if SOC and dec < 0:
-                    soc = _second_order_correction(problem, state, it, trial, alpha * du,
-                                                   taut, stats)
-                    if soc is not None:
-                        step2 = np.take(soc.x, free) - np.take(it.x, free)
-                        dec2 = merit.decrease(it, soc, step2)
-                        if merit.accepts(it, soc, step2, dec2, 1.0):
-                            logger.debug("full step rejected; accepted with its second-"
-                                         "order correction")
-                            return soc
-                if watchdog and WATCHDOG and dec < 0 and merit.near_miss(it, trial, dec):
-                    look = _watchdog(problem, state, it, trial, dec, merit, cfg, stats)
-                    if look is not None:
-                        return look
-            new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha),
-                       0.5 * alpha) if dec < 0 else 0.5 * alpha)
+            new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
         else:
-            new = 0.1 * alpha
-        stats.cuts += 1
-        logger.debug("%s search: step %.3g rejected (next %.3g)", merit.name, alpha, new)
-        alpha = new
-        if alpha < ALPHA_MIN:
-            raise Stalled()
+            stats.foreseen += 1
+            new_taut, dec = proof.members, proof.dec
+        if alpha == 1.0:
+            if new_taut.size and corrections > 0:
+                corrections -= 1
+                taut = np.union1d(taut, new_taut)
+                du1 = _capped(merit.direction(problem, it, stats, taut), cfg)
+                if merit.name != "energy" or float(it.g @ du1) < 0:
+                    stats.corrections += 1
+                    logger.debug("full step rejected%s: %d slack members become taut; "
+                                 "recomputed with them taut",
+                                 "" if trial else " (certain, untried)", new_taut.size)
+                    du = du1
+                    if hasattr(merit, "start_search"):
+                        merit.start_search(problem, du)
+                    continue
+            if SOC and dec < 0:
+                soc = _second_order_correction(problem, state, it, trial, du, taut, merit,
+                                               stats)
+                if soc is not None:
+                    step2 = np.take(soc.x, free) - np.take(it.x, free)
+                    dec2 = merit.decrease(it, soc, step2)
+                    if merit.accepts(it, soc, step2, dec2, 1.0):
+                        logger.debug("full step rejected; accepted with its second-"
+                                     "order correction")
+                        return soc
+            if trial is None:        # the cut is sized by the full step's value after all
+                stats.foreseen -= 1
+                trial = iterate(problem, state, problem.add_free(it.x, du), stats,
+                                l_p0=it.ev.l_p)
+                if not trial.finite():
+                    alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+                    continue
+            if watchdog and WATCHDOG and dec < 0 and merit.near_miss(it, trial, dec):
+                look = _watchdog(problem, state, it, trial, dec, merit, cfg, stats)
+                if look is not None:
+                    return look
+        new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha), 0.5 * alpha)
+               if dec < 0 else 0.5 * alpha)
+        alpha = _cut(stats, merit, alpha, new)
+
+
+def _cut(stats: Stats, merit, alpha: float, new: float) -> float:
+    """The next step length ``new`` after a rejected ``alpha`` (logged and
+    counted); the search has stalled below :data:`ALPHA_MIN`."""
+    stats.cuts += 1
+    logger.debug("%s search: step %.3g rejected (next %.3g)", merit.name, alpha, new)
+    if new < ALPHA_MIN:
+        raise Stalled()
+    return new
+
+
+class Proof(NamedTuple):
+    """Why a trial step is certain to be rejected (:func:`certain_rejection`)."""
+    members: np.ndarray      # the slack members it makes taut
+    dec: float               # g . step
+    lower: float             # a lower bound of the energy's change along it
+
+
+def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
+                      merit) -> Optional[Proof]:
+    """Proof that the energy merit rejects the trial ``it.x + step``, from
+    the slack members it makes taut, without evaluating it; else None.
+
+    The reduced potential is convex while every ``lambda_e <= e``
+    (:meth:`Problem.convex`), and a slack member's energy and force are zero,
+    so the rest of the energy changes by at least ``g . step`` along the
+    step: ``Phi(x + step) - Phi(x) >= g . step + W_taut``, with ``W_taut``
+    the stored energy ``1/2 EA l* (ln lambda_e)^2`` of the ordinary members
+    the step makes taut (their lengths at ``x + step``: one pass over the
+    slack members, no return map).  When ``W_taut > (1 - SIGMA) |g . step|``
+    the Armijo test cannot pass.  Returned then: the members the step makes
+    taut (peeling ones too, as the trial would show), ``g . step`` and the
+    bound.  Not with :data:`FORESEE` off, for the merits without a potential,
+    with contact (trial positions are projected), nor where the energy change
+    is below its round-off (the gradients decide there)."""
+    ev = it.ev
+    p = problem.pattern
+    if (not FORESEE or merit.name != "energy" or problem.contact or p is None
+            or not ev.slack.any() or not problem.convex(ev)):
+        return None
+    dec = float(it.g @ step)
+    if dec >= 0 or -dec < 1e3 * it.noise():
+        return None
+    m = problem.model
+    e = np.nonzero(ev.slack)[0]
+    t0, t1 = m.t[0, e], m.t[1, e]
+    d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
+    for ends, sign in ((t1, 1.0), (t0, -1.0)):
+        rows = np.take(p.fpos, ends)
+        at = rows >= 0
+        d[:, at] += sign * p.node_values(step, rows[at])
+    pe = np.take(problem.peel_of, e)
+    l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
+    lam = np.sqrt(np.einsum('ij,ij->j', d, d)) / l_star       # eq. 10 at x + step
+    new = lam > 1.0
+    if not new.any():
+        return None
+    ordinary = new & (pe < 0)
+    W = float(np.sum(0.5 * np.take(problem.EA, e[ordinary]) * l_star[ordinary]
+                     * np.log(lam[ordinary]) ** 2))
+    if W <= (1.0 - SIGMA) * -dec:
+        return None
+    return Proof(e[new], dec, dec + W)
 
 
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple:
@@ -373,19 +452,27 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
     return merit.direction(problem, it, stats), None
 
 
-def _second_order_correction(problem, state, it, trial, du, taut, stats):
+def _second_order_correction(problem, state, it, trial, du, taut, merit, stats):
     """The full step plus its second-order correction ``-K^-1 f2`` (one more
     solve with the same factorization): ``f2`` are the forces of the members
     the step lengthens at second order by turning them
     (:meth:`Problem.second_order_forces`), the Maratos effect of a linear step
-    through a curved constraint (Fletcher's second-order correction)."""
+    through a curved constraint (Fletcher's second-order correction).
+    ``trial``: the full step's evaluated trial (None: it was not evaluated);
+    None is returned also when that step's rejection is certain."""
     f2 = problem.second_order_forces(it.ev, du, taut)
     dc = problem.linear.resolve(-f2, rtol=CHORD_RTOL)
     if dc is None:
         return None
     stats.second_order += 1
-    soc = iterate(problem, state, problem.add_free(trial.x, dc), stats,
-                  l_p0=trial.ev.l_p)
+    if certain_rejection(problem, it, du + dc, merit) is not None:
+        stats.foreseen += 1
+        return None
+    if trial is None:                   # (the free positions x + du + dc either way)
+        x, l_p0 = problem.add_free(problem.add_free(it.x, du), dc), it.ev.l_p
+    else:
+        x, l_p0 = problem.add_free(trial.x, dc), trial.ev.l_p
+    soc = iterate(problem, state, x, stats, l_p0=l_p0)
     return soc if soc.finite() else None
 
 

@@ -29,6 +29,7 @@ class Stats:
     shifts: int = 0              # tangent shifted (not positive definite / singular)
     corrections: int = 0         # full steps recomputed with members taut again
     anticipated: int = 0         # first directions with slack members modelled taut
+    foreseen: int = 0            # trials not evaluated (their rejection certain)
     watchdog: int = 0            # rejected full steps given a Newton step of grace
     second_order: int = 0        # second-order corrections tried
     local: int = 0               # member evaluations of local relaxations
@@ -38,7 +39,7 @@ class Stats:
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "anticipated", "watchdog", "second_order", "local", "restarts",
+               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "local", "restarts",
                "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":

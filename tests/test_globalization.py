@@ -77,3 +77,92 @@ def test_foreseeing_changes_the_count_not_the_result(formulation, monkeypatch):
     np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
                                atol=1e-6 * F)
     np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)
+
+
+def test_a_full_step_whose_rejection_is_certain_is_not_tried():
+    """The hanging junction moved down by the step: the slack strip to the
+    root is stretched (lambda_e = 1.75).  Its energy alone exceeds what the
+    step is to gain at first order, so convexity proves the energy merit
+    rejects the step, and :func:`certain_rejection` names the strip; the trial,
+    evaluated here all the same, is rejected and obeys the bound.  A short
+    step that leaves the strip slack proves nothing."""
+    pb, it, parent = _hanging_junction(J=1e-3)
+    j = pb.model.node_names.index("j")
+    down = np.zeros(pb.free_flat.size)
+    dofs = [k for k in range(pb.free_flat.size)
+            if pb.free_node[k] == j and pb.free_comp[k] == 2]
+    merit = globalization.Energy()
+    for dz, doomed in ((-2.0, True), (-0.1, False)):
+        du = down.copy()
+        du[dofs] = dz
+        dec = float(it.g @ du)
+        assert dec < 0                                   # the leaves pull it down
+        proof = globalization.certain_rejection(pb, it, du, merit)
+        trial = iterate(pb, State(0.0, pb.model.X.copy(), np.zeros(pb.model.npeel),
+                                  np.zeros(pb.model.npeel, bool),
+                                  np.zeros(pb.model.nelems, bool)),
+                        pb.add_free(it.x, du), Stats())
+        change = it.energy_change(trial)
+        if doomed:
+            np.testing.assert_array_equal(proof.members, [parent])
+            W = float(trial.W[parent])
+            assert proof.dec == pytest.approx(dec) and proof.lower == pytest.approx(dec + W)
+            assert W > -dec and change >= proof.lower - 1e-12
+            assert not merit.accepts(it, trial, du, dec, 1.0)
+        else:
+            assert proof is None and trial.ev.slack[parent]
+
+
+def test_a_trial_proven_rejected_is_rejected(monkeypatch):
+    """Every trial of the energy line search on a 10-increment hierarchy
+    path at 21 845 members (slack members going taut, fronts starting and
+    stopping) evaluated all the same: whenever :func:`certain_rejection`
+    gives a proof, the energy merit rejects the trial and its energy change
+    is above the proven bound."""
+    monkeypatch.setattr(globalization, "FORESEE", False)
+    accepts = globalization.Energy.accepts
+    seen = []
+
+    def checked(self, it, trial, step, dec, alpha):
+        ok = accepts(self, it, trial, step, dec, alpha)
+        monkeypatch.setattr(globalization, "FORESEE", True)
+        proof = globalization.certain_rejection(it.ev.problem, it, step, self)
+        monkeypatch.setattr(globalization, "FORESEE", False)
+        if proof is not None:
+            seen.append((ok, it.energy_change(trial) - proof.lower, proof.lower))
+        return ok
+
+    monkeypatch.setattr(globalization.Energy, "accepts", checked)
+    scene, _ = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent")
+    assert res.ok and len(seen) >= 5
+    for ok, above, lower in seen:
+        assert not ok and above >= -1e-9 * abs(lower)
+
+
+def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
+    """A 5-increment hierarchy path at 21 845 members with and without
+    skipping the trials whose rejection is certain: the same Newton
+    iterations, factorizations, remodels and second-order corrections (here
+    every skipped trial is a full step, whose rejection the search goes on
+    from without its value), one evaluation fewer per skipped trial, the
+    same result."""
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    out = {}
+    for on in (True, False):
+        monkeypatch.setattr(globalization, "FORESEE", on)
+        seen = []
+        res = sp.solve(scene, increments=5, tension_only="slack", formulation="consistent",
+                       callback=lambda k, s, ev, st: seen.append(st))
+        assert res.ok
+        out[on] = res, {k: sum(getattr(st, k) for st in seen)
+                        for k in ("iterations", "factorizations", "evaluations", "corrections",
+                                  "second_order", "foreseen")}
+    (a, ca), (b, cb) = out[True], out[False]
+    assert ca["foreseen"] > 0 and cb["foreseen"] == 0
+    assert ca["iterations"] == cb["iterations"]
+    for k in ("factorizations", "corrections", "second_order"):
+        assert ca[k] == cb[k]
+    assert ca["evaluations"] == cb["evaluations"] - ca["foreseen"]
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               rtol=1e-10, atol=0)
