@@ -27,6 +27,14 @@ mechanism of the model, and the slack members that its out-of-balance force
 pulls taut are modelled taut from the first direction on
 (:func:`unheld_slack`), which saves the doomed trial and its refactorization.
 
+Often a trial needs no evaluation to be rejected: the energy is convex and
+a slack member has none, so the energy of the members a step makes taut is a
+lower bound of what the step adds to the first-order change, and when it
+exceeds the decrease the Armijo test cannot pass (:func:`certain_rejection`).
+Such a full step is remodelled, or its second-order correction tried,
+without its trial; it is evaluated only if the cut that follows needs its
+value, so the iteration is the same, with fewer evaluations.
+
 A watchdog (one Newton step of grace for a rejected step) is available as
 :data:`WATCHDOG`, off by default.  Every decision is logged (DEBUG).
 """
@@ -329,7 +337,8 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
             dec = merit.decrease(it, trial, step)
             if merit.accepts(it, trial, step, dec, alpha):
                 return trial
-            new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
+            if alpha == 1.0:
+                new_taut = np.nonzero(it.ev.slack & ~trial.ev.slack)[0]
         else:
             stats.foreseen += 1
             new_taut, dec = proof.members, proof.dec
@@ -342,7 +351,8 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
                     stats.corrections += 1
                     logger.debug("full step rejected%s: %d slack members become taut; "
                                  "recomputed with them taut",
-                                 "" if trial else " (certain, untried)", new_taut.size)
+                                 "" if trial is not None else " (certain, untried)",
+                                 new_taut.size)
                     du = du1
                     if hasattr(merit, "start_search"):
                         merit.start_search(problem, du)
