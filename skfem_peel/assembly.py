@@ -189,6 +189,17 @@ class Pattern:
         nd = self.node_dofs[:, rows]                          # (3, k), -1: prescribed
         return np.where(nd >= 0, v[nd], 0.0)
 
+    def end_values(self, v, nodes, keep=None):
+        """The entries ``(3, k)`` of the free-DOF vector ``v`` at the model
+        nodes ``nodes`` (member ends): 0 at prescribed DOFs, at nodes
+        without a free DOF and where ``keep`` (a mask over ``nodes``) is
+        False."""
+        rows = np.take(self.fpos, nodes)
+        at = rows >= 0 if keep is None else keep & (rows >= 0)
+        out = np.zeros((3, rows.size))
+        out[:, at] = self.node_values(v, rows[at])
+        return out
+
     def node_block_product(self, rows, blocks, v, out=None):
         """``B v`` for 3x3 ``blocks`` (k, 9) on the diagonal blocks of the
         distinct free nodes ``rows`` (positions in ``fpos`` order; entries of

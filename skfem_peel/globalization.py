@@ -285,12 +285,10 @@ def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
     if e.size == 0:
         return none
     # each unheld end moves along -r: does the member lengthen?
-    d = np.take(it.x, t1[e], axis=1) - np.take(it.x, t0[e], axis=1)
-    s = np.zeros(e.size)
-    for ends, sign in ((t1[e], 1.0), (t0[e], -1.0)):
-        at = unheld[ends]
-        F = -p.node_values(it.r, p.fpos[ends[at]])
-        s[at] += sign * np.einsum('ij,ij->j', d[:, at], F)
+    a, b = t0[e], t1[e]
+    d = np.take(it.x, b, axis=1) - np.take(it.x, a, axis=1)
+    s = np.einsum('ij,ij->j', d, -p.end_values(it.r, b, unheld[b]))
+    s -= np.einsum('ij,ij->j', d, -p.end_values(it.r, a, unheld[a]))
     return e[s > 0]
 
 
@@ -429,10 +427,8 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
     e = np.nonzero(ev.slack)[0]
     t0, t1 = m.t[0, e], m.t[1, e]
     d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
-    for ends, sign in ((t1, 1.0), (t0, -1.0)):
-        rows = np.take(p.fpos, ends)
-        at = rows >= 0
-        d[:, at] += sign * p.node_values(step, rows[at])
+    d += p.end_values(step, t1)
+    d -= p.end_values(step, t0)
     pe = np.take(problem.peel_of, e)
     l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
     lam = np.sqrt(np.einsum('ij,ij->j', d, d)) / l_star       # eq. 10 at x + step

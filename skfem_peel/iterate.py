@@ -39,8 +39,8 @@ class Stats:
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "local", "restarts",
-               "cutbacks")
+               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "local",
+               "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
