@@ -186,6 +186,53 @@ def windows(sc, path):
         path_its=", ".join(f"{i} at N = {g(r['members'])}" for i, r in zip(n, path)) or "–")
 
 
+#: the operations of an iteration, by the instrumented calls that time them
+OPS = (("evaluation", "Problem.evaluate"), ("tangent", "Problem.tangent"),
+       ("factorization", "qdldl.update"), ("solve", "linear_solve"))
+
+
+def _op_costs(m):
+    """Seconds per call of each operation of :data:`OPS` (``solve``: the
+    linear solves without the factorizations they start, the first one with
+    its symbolic analysis included) and calls per Newton iteration."""
+    t, c, its = m["times"], m["calls"], max(m["iterations"], 1)
+    out = {}
+    for op, key in OPS:
+        n = c.get(key, 0)
+        sec = t.get(key, 0.0) - (t.get("qdldl.update", 0.0) + t.get("qdldl.construct", 0.0)
+                                 if op == "solve" else 0.0)
+        out[op] = (sec / n if n else None, n / its)
+    return out
+
+
+def operations(sc):
+    """Cost of one operation (QDLDL runs, N >= 10^4) against N, per window:
+    the issue's 'cost of one evaluation, assembly and solve', apart from how
+    many of them an iteration takes; the fitted exponents over N >= 10^5."""
+    table, fits = [], []
+    for proto in ("onset", "peeling"):
+        runs = [r for r in ok_runs(sc, "qdldl", proto) if r["members"] >= 1e4]
+        for r in runs:
+            N, m = r["members"], r["median_run"]
+            oc = _op_costs(m)
+            table.append((proto, g(N), *[f"{oc[op][1]:.2f}" for op, _ in OPS],
+                          *[ns(oc[op][0], N) if oc[op][0] else "–" for op, _ in OPS],
+                          ns(m["per_iteration"], N)))
+        big = [r for r in runs if r["members"] >= 8e4]
+        if len(big) >= 2:
+            ex = []
+            for op, _ in OPS:
+                pts = [(r["members"], _op_costs(r["median_run"])[op][0]) for r in big]
+                pts = [(n, s) for n, s in pts if s]
+                if len(pts) >= 2:
+                    e = float(np.polyfit(np.log([n for n, _ in pts]),
+                                         np.log([s for _, s in pts]), 1)[0])
+                    ex.append(f"{op} {e:.2f}")
+            fits.append(f"{proto} window: " + ", ".join(ex) + f" (N = {g(big[0]['members'])} "
+                        f"to {g(big[-1]['members'])})")
+    return dict(op_rows=rows(table), op_fits="; ".join(fits) or "–")
+
+
 def large_paths():
     """The completed 20-increment paths at >= 10^6 members that
     ``solver_large.py`` recorded (``solver_large_L*_*.json``)."""
@@ -259,6 +306,7 @@ def scaling(sc):
         peeling_rows=_scaling_rows(sc.get("peeling", [])), malloc_rows=rows(malloc),
         malloc_ratio=", ".join(f"{m[4]} ({m[1]}, N = {m[0]})" for m in malloc) or "–",
         malloc_text=malloc_text,
+        **operations(sc),
         **windows(sc, path))
 
 

@@ -55,12 +55,16 @@ def scaling(quick):
                    path_levels=[3, 4], onset_increments=3, peeling_increments=6,
                    path_increments=20, repeats={3: 3, 4: 3, 5: 3, 6: 1}, timeout=600)
     else:
-        cfg = dict(onset_levels=[3, 4, 5, 6, 7, 8, 9], peeling_levels=[3, 4, 5, 6, 7, 8],
+        cfg = dict(onset_levels=[3, 4, 5, 6, 7, 8, 9], peeling_levels=[3, 4, 5, 6, 7, 8, 9],
                    path_levels=[3, 4, 5, 6], onset_increments=3, peeling_increments=6,
                    path_increments=20, repeats={3: 3, 4: 3, 5: 3, 6: 3, 7: 3, 8: 1, 9: 1},
                    timeout=2400)
         cfg["path_levels"] = [3, 4, 5, 6, 7]
     cfg.update(du=0.1, j_total=1.0, backends=["qdldl", "superlu"])
+    # SuperLU's peeling window stops at 349 525 members (at 1.4 M its three
+    # processes would take a quarter of an hour: a factorization per
+    # iteration costs five times QDLDL's, section 2's tables)
+    cfg["superlu_peeling_max_level"] = 8
     from skfem_peel.linsolve import _have_qdldl
     if not _have_qdldl():
         cfg["backends"] = ["superlu"]
@@ -109,6 +113,9 @@ def scaling(quick):
     for proto in ("onset", "peeling"):
         for lev in cfg[f"{proto}_levels"]:
             for b in cfg["backends"]:
+                if (b == "superlu" and proto == "peeling"
+                        and lev > cfg["superlu_peeling_max_level"]):
+                    continue
                 out[proto].append(one(lev, b, cfg[f"{proto}_increments"], cfg["repeats"][lev]))
     for lev in cfg["path_levels"]:
         out["path"].append(one(lev, "auto", cfg["path_increments"], 1))

@@ -15,26 +15,27 @@ _inline = numba.njit(cache=True, nogil=True, error_model="numpy", inline="always
 
 @_inline
 def _law(d0, d1, d2, l_star, EA_e, off_e):  # pragma: no cover - compiled
-    """Length, its inverse, lambda_e, N, dN/dl and slack of a member spanning
-    (d0, d1, d2) with stress-free length l_star (eqs. 9-13, tension only);
-    two divisions (1 / l, 1 / lambda_e = l* / l), the rest products."""
+    """Length, its inverse, lambda_e, N, dN/dl, slack and the log strain
+    (0 where it carries nothing) of a member spanning (d0, d1, d2) with
+    stress-free length l_star (eqs. 9-13, tension only); two divisions
+    (1 / l, 1 / lambda_e = l* / l), the rest products."""
     le = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
     inv_le = 1.0 / le
     if off_e:
-        return le, inv_le, 1.0, 0.0, 0.0, False         # detached: unstressed
+        return le, inv_le, 1.0, 0.0, 0.0, False, 0.0    # detached: unstressed
     lm = le / l_star                                    # eq. 10
     if lm < 1.0:
-        return le, inv_le, lm, 0.0, 0.0, True           # tension only: slack
+        return le, inv_le, lm, 0.0, 0.0, True, 0.0      # tension only: slack
     eps = np.log(lm)                                    # eq. 12
     r = l_star * inv_le                                 # 1 / lambda_e
     # N = EA eps / lambda_e, dN/dl = EA (1 - eps) / (lambda_e^2 l*) = EA (1 - eps) r / l
-    return le, inv_le, lm, EA_e * eps * r, EA_e * (1.0 - eps) * r * inv_le, False
+    return le, inv_le, lm, EA_e * eps * r, EA_e * (1.0 - eps) * r * inv_le, False, eps
 
 
 @_inline
 def _store(e, d0, d1, d2, ls, law, l, n, l_star, lam_e, N, dN_dl,
            slack):  # pragma: no cover - compiled
-    le, inv_le, lm, Ne, dNe, sl = law
+    le, inv_le, lm, Ne, dNe, sl, _ = law
     l[e] = le
     n[0, e] = d0 * inv_le
     n[1, e] = d1 * inv_le
@@ -249,22 +250,47 @@ def node_sums(fp, blocks, nfn, rows, sums):  # pragma: no cover - compiled
 
 @_inline
 def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, paper,
-                tension_only, x0, warm, rtol, maxiter):  # pragma: no cover - compiled
+                tension_only, x0, warm, rtol, maxiter,
+                need_trial=True):  # pragma: no cover - compiled
     """The return map of one member (eqs. 17-22): the same bracketed Newton
     iteration, safeguards and stopping tests as the NumPy reference.
-    Returns (l_p, active, trial phi)."""
-    phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, paper)
-    phi_trial = phi
-    act = phi > 0
-    if tension_only:
-        act = act and lam > 1.0
-    if not act:
-        return lo, False, phi_trial
+    Returns (l_p, active, trial phi).
+
+    Without ``need_trial`` (the caller discards the trial phi), the
+    consistent criterion and a warm start ``x0 > lo``: phi at ``x0``, the
+    Newton iteration's first, is computed first, and where it is positive the
+    trial at ``lo`` is not: the potential is convex in ``l_p`` while
+    ``lambda_e <= e`` (docs/formulation.md), so phi does not increase in
+    ``l_p`` and ``phi(lo) >= phi(x0) > 0`` (the front is active, and taut at
+    ``lo``).  ``lambda_e <= e`` is checked on the whole of ``[lo, x0]``: the
+    length is convex in ``l_p``, so at most the larger of its end values.
+    The iterates are the same as with the trial."""
     hi = np.inf
     x = max(x0, lo) if warm else lo
-    for it in range(maxiter):
+    known = False                  # phi, g, lam at x known (the trial skipped)
+    phi_trial = np.nan
+    if not need_trial and not paper and warm and x0 > lo:
         phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, x,
                            paper)
+        if phi > 0 and lam > 1.0:
+            d0, d1, d2 = Xe0 + lo * np0 - xs0, Xe1 + lo * np1 - xs1, Xe2 + lo * np2 - xs2
+            l_lo = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+            known = max(l_lo, lam * (l0 + x)) <= np.e * (l0 + lo)
+    if not known:
+        phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo,
+                           paper)
+        phi_trial = phi
+        act = phi > 0
+        if tension_only:
+            act = act and lam > 1.0
+        if not act:
+            return lo, False, phi_trial
+    for it in range(maxiter):
+        if known:
+            known = False
+        else:
+            phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, x,
+                               paper)
         if tension_only and lam < 1.0:
             phi, g = -jb, 0.0              # slack: no elastic energy released
         if phi > 0:
@@ -302,15 +328,19 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
 
 @_jit
 def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA_p, Jb,
-             l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, l_p, active, moving,
-             l, N, dN_dl, slack, R, sums):  # pragma: no cover - compiled
+             l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, want_energy, l_p, active,
+             moving, l, N, dN_dl, slack, R, sums, W, A):  # pragma: no cover - compiled
     """One configuration in two passes: the return map of every attached
     front at its junction (eqs. 17-22) moving the front to X_e + l_p n_p
     (eq. 1), then the member state (eqs. 9-13: the lean one, ``n``, ``l*``
     and ``lambda_e`` are not stored) and the internal forces at the free
     nodes (``R[fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
     what the iteration's tests read of the state (:class:`skfem_peel.problem.Sums`:
-    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|), in the same passes."""
+    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|), in the same passes.
+    With ``want_energy``: the stored energy ``1/2 EA l* (ln lambda_e)^2`` of
+    every member in ``W`` and the adhesion energy ``J b l_p`` of every front
+    in ``A`` (:meth:`skfem_peel.problem.Problem.energy`), from the same
+    logarithms."""
     s_lp = 0.0
     for i in range(l_p_n.size):
         l_p[i], active[i] = l_p_n[i], False
@@ -319,9 +349,11 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
             l_p[i], active[i], _ = _return_one(
                 x[0, s], x[1, s], x[2, s], X_e[0, i], X_e[1, i], X_e[2, i],
                 n_p[0, i], n_p[1, i], n_p[2, i], l0_p[i], EA_p[i], Jb[i], l_p_n[i], paper,
-                True, l_p0[i], warm, rtol, maxiter)
+                True, l_p0[i], warm, rtol, maxiter, False)
         moving[i] = active[i]
         s_lp += l_p[i]
+        if want_energy:
+            A[i] = Jb[i] * l_p[i]                              # b int_0^l_p J ds, J uniform
         f = front_node[i]
         for c in range(3):
             x[c, f] = X_e[c, i] + l_p[i] * n_p[c, i]              # eq. 1
@@ -332,8 +364,10 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         p = peel_of[e]
         d0, d1, d2 = x[0, b] - x[0, a], x[1, b] - x[1, a], x[2, b] - x[2, a]
         ls = l0[e] + (l_p[p] if p >= 0 else 0.0)              # eq. 11
-        le, inv_le, _, Ne, dNe, sl = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
+        le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
         l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        if want_energy:
+            W[e] = 0.5 * EA[e] * ls * eps * eps                   # 0 when slack or off
         s_N += Ne
         s_l += le
         s_N2 += Ne * Ne

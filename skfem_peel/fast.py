@@ -72,6 +72,23 @@ def _kernels():
     return _KERNELS["module"]
 
 
+def _read_only(a, dtype=np.float64):
+    """``a`` as a read-only array of ``dtype``, a view where it already has
+    that dtype (its layout kept: the model's front arrays are strided views
+    of the scene's columns, and a contiguous copy of them would cost 48 bytes
+    per front at every call): an input of a compiled kernel then has one
+    numba type whoever made it (numba compiles a specialization per
+    combination of writeable flags and integer widths, about half a second
+    each).
+
+    >>> v = _read_only(np.arange(3)); v.dtype, v.flags.writeable
+    (dtype('float64'), False)
+    """
+    v = np.asarray(a, dtype=dtype).view()
+    v.flags.writeable = False
+    return v
+
+
 def member_state_arrays(x, t, l0, EA, l_p_elem, off):
     """The arrays of :func:`skfem_peel.truss.member_state`, compiled."""
     ne = t.shape[1]
@@ -131,11 +148,9 @@ def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper):
     array)."""
     m = p_col.size
     out = np.empty((m, 9))
-    c = np.ascontiguousarray
-    _kernels().peel_correction(c(x, dtype=float), c(s_col), c(X_e, dtype=float),
-                               c(n_p, dtype=float), c(p_col), c(l0, dtype=float),
-                               c(l_p, dtype=float), c(EA, dtype=float), c(Jb, dtype=float),
-                               c(dJb, dtype=float), bool(paper), out)
+    c, i = _read_only, np.int64
+    _kernels().peel_correction(c(x), c(s_col, i), c(X_e), c(n_p), c(p_col, i), c(l0), c(l_p),
+                               c(EA), c(Jb), c(dJb), bool(paper), out)
     return out.T.reshape(3, 3, m)
 
 
@@ -190,14 +205,16 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol
     return out
 
 
-def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
+def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energies=False):
     """:meth:`skfem_peel.problem.Problem.evaluate`'s return map, fronts,
     member state and internal forces in one compiled call (uniform
     substrates, the paper's or the consistent criterion); moves the fronts in
     ``x``.  Returns ``(l_p, active, moving, (l, N, dN_dl, slack), g, sums)``:
     the arrays of a lean member state, the residual at the free DOFs (needs
-    a pattern: at least one free DOF) and the six numbers of
-    :class:`skfem_peel.problem.Sums`."""
+    a pattern: at least one free DOF), the six numbers of
+    :class:`skfem_peel.problem.Sums` and, with ``energies``, the member and
+    adhesion energies ``(W, A)`` of :meth:`skfem_peel.problem.Problem.energy`
+    (else None)."""
     m = problem.model
     ne, npl = m.nelems, m.npeel
     l_p, active, moving = np.empty(npl), np.empty(npl, bool), np.empty(npl, bool)
@@ -208,6 +225,7 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
     fpos = pattern.fpos
     R = np.empty((pattern.nfn, 3))
     sums = np.empty(6)
+    W, A = (np.empty(ne), np.empty(npl)) if energies else (np.empty(0), np.empty(0))
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
                         problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
@@ -216,6 +234,6 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100):
                         problem.formulation == "paper",
                         np.zeros(npl) if l_p0 is None else np.ascontiguousarray(l_p0, float),
                         l_p0 is not None, float(rtol), int(maxiter),
-                        fpos, l_p, active, moving, *ms, R, sums)
+                        fpos, bool(energies), l_p, active, moving, *ms, R, sums, W, A)
     g = pattern.at_free_dofs(R)                                # eq. 3 at the free DOFs
-    return l_p, active, moving, ms, g, sums
+    return l_p, active, moving, ms, g, sums, ((W, A) if energies else None)

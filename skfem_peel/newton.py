@@ -97,7 +97,8 @@ def _relax(problem, state, it, stats, residual):
     x = it.x.copy()
     rel = problem._relaxation
     stats.local += rel.relax(x, state.l_p, state.detached, it.ev.l_p, hot, residual=residual)
-    patch = rel.moved(it.ev, x, hot, state.l_p, state.detached, it._energies)
+    patch = rel.moved(it.ev, x, hot, state.l_p, state.detached,
+                      it._energies if it._energies is not None else it.ev.energies)
     if patch is None:
         new = iterate(problem, state, x, stats, l_p0=it.ev.l_p)
     else:                     # only the members of the moved junctions evaluated again

@@ -90,6 +90,9 @@ class Evaluation:
     contact_nodes: Optional[np.ndarray] = None   # free nodes resting on the substrate (contact)
     #: what the compiled evaluation summed in its passes (else None)
     sums: Optional[Sums] = field(default=None, init=False, repr=False)
+    #: member and adhesion energies (Problem.energy), where the compiled
+    #: evaluation made them in its passes (else None: computed when asked)
+    energies: Optional[tuple] = field(default=None, init=False, repr=False)
 
     def __post_init__(self, forces):
         pb = self.problem
@@ -255,7 +258,9 @@ class Problem:
         """
         m = self.model
         if self._fused:                                   # the same, compiled
-            l_p, active, moving, arrays, g, sums = fast.evaluate(self, x, l_p_n, detached, l_p0)
+            # (the member energies in the same pass where the merit is the energy)
+            l_p, active, moving, arrays, g, sums, energies = fast.evaluate(
+                self, x, l_p_n, detached, l_p0, energies=self.formulation == "consistent")
             l, N, dN_dl, slack = map(frozen, arrays)
             off = None
             if detached.any():
@@ -268,6 +273,8 @@ class Problem:
             ev = Evaluation(l_p, active, moving, ms, None, self, detached)
             ev.g = g
             ev.sums = Sums(*map(float, sums))
+            if energies is not None:
+                ev.energies = tuple(map(frozen, energies))
             return ev
         npeel = m.npeel
         l_p = l_p_n.copy()
@@ -298,6 +305,8 @@ class Problem:
         slack or detached) and adhesion energy ``b int_0^l_p J ds`` of every
         peeling strip: the incremental potential is their sum (up to a
         constant).  Detached members have ``lambda_e = 1``: no energy."""
+        if ev.energies is not None:                   # (made by the compiled evaluation)
+            return ev.energies
         with np.errstate(divide="ignore", invalid="ignore"):
             W = ev.ms.energy(self.EA)
         return W, self.model.adhesion.energy(ev.l_p)

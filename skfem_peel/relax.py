@@ -146,7 +146,9 @@ class Relaxation:
             ipm = self.peel_of[E[mv]]
             Jb, dJb = m.adhesion.Jb(ipm, lp_e[mv])
             corr = peel_tangent_correction(
-                np.take(x, m.t[0, E[mv]], axis=1), m.X_e[:, ipm], m.n_p[:, ipm],
+                np.take(x, m.t[0, E[mv]], axis=1),
+                # (gathered C-ordered: np.take would copy the strided model arrays whole)
+                np.ascontiguousarray(m.X_e[:, ipm]), np.ascontiguousarray(m.n_p[:, ipm]),
                 pb.l0_p[ipm], lp_e[mv], pb.EA_p[ipm], Jb, dJb, pb.phi_fn, np.arange(mv.size),
                 compiled=self.compiled)
             k[:, :, mv] += corr

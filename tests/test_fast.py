@@ -271,6 +271,15 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     np.testing.assert_array_equal(b.ms.slack, a.ms.slack)
     np.testing.assert_allclose(b.ms.energy(pb.EA), a.ms.energy(pb.EA), rtol=1e-9,
                                atol=1e-13 * np.abs(a.ms.energy(pb.EA)).max())
+    # the consistent formulation's merit: the energies made in the same pass
+    assert a.energies is None and (b.energies is not None) == (formulation == "consistent")
+    Wa, Aa = pb.energy(a)
+    assert Wa.max() > 0 and Aa.max() > 0 and Wa[a.ms.slack].max() == 0
+    if b.energies is not None:
+        Wb, Ab = pb.energy(b)
+        assert Wb is b.energies[0] and not Wb.flags.writeable
+        np.testing.assert_allclose(Wb, Wa, rtol=1e-12, atol=1e-15 * Wa.max())
+        np.testing.assert_allclose(Ab, Aa, rtol=1e-13, atol=0)
     pe = m.peel_elem
     np.testing.assert_allclose(b.ms.unit(pe), a.ms.n[:, pe], rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(b.ms.stretch(pe), a.ms.lambda_e[pe], rtol=1e-12)
@@ -297,6 +306,43 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     for ev in (a, b):
         np.testing.assert_allclose(pb.gap_forces(ev, taut), want, rtol=1e-10,
                                    atol=1e-13 * np.abs(want).max())
+
+
+def test_fused_return_map_without_trial_matches_numpy(kernel):
+    """The compiled evaluation skips the trial phi at ``l_p_n`` of the
+    consistent criterion where phi at the warm start is positive (phi does
+    not increase in ``l_p``): warm starts below the root (skipped), above it
+    and at inactive fronts (not skipped) give the NumPy reference's peel
+    lengths and active sets, which always evaluates the trial."""
+    from skfem_peel.problem import Problem
+
+    rng = np.random.default_rng(3)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pb = Problem(m, "consistent")
+    x = m.X + rng.normal(scale=0.3, size=m.X.shape) + [[0], [0], [0.4]]
+    l_p_n = rng.uniform(0.0, 0.3, m.npeel)
+    detached = np.zeros(m.npeel, bool)
+    kernel("numpy")
+    root = pb.evaluate(x.copy(), l_p_n, detached)
+    act = root.active
+    assert 0 < act.sum() < m.npeel
+    # below the root (phi > 0 there), above it (phi < 0), and above l_p_n where inactive
+    u = rng.random(m.npeel)
+    l_p0 = np.where(act, np.where(u < 0.5, l_p_n + u * (root.l_p - l_p_n),
+                                  root.l_p + 0.5 * u), l_p_n + u)
+    below = act & (u < 0.5) & (l_p0 > l_p_n)
+    assert below.sum() > 10 and (act & (u >= 0.5)).sum() > 10
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = pb.evaluate(x.copy(), l_p_n, detached, l_p0)
+    a, b = out["numpy"], out["numba"]
+    np.testing.assert_array_equal(a.active, act)
+    np.testing.assert_array_equal(b.active, a.active)
+    np.testing.assert_array_equal(b.moving, a.moving)
+    np.testing.assert_allclose(b.l_p, a.l_p, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(b.l_p, root.l_p, rtol=1e-11, atol=1e-12)
 
 
 def test_detachment_runs_agree(kernel):
