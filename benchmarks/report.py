@@ -230,7 +230,8 @@ def operations(sc):
                     ex.append(f"{op} {e:.2f}")
             fits.append(f"{proto} window: " + ", ".join(ex) + f" (N = {g(big[0]['members'])} "
                         f"to {g(big[-1]['members'])})")
-    return dict(op_rows=rows(table), op_fits="; ".join(fits) or "–")
+    return dict(op_rows=rows(table or [("–",) * (3 + 2 * len(OPS))]),
+                op_fits="; ".join(fits) or "–")
 
 
 def large_paths():

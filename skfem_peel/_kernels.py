@@ -191,13 +191,16 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
 
 @_jit
 def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper,
-                    out):  # pragma: no cover - compiled
+                    out, rate):  # pragma: no cover - compiled
     """:func:`skfem_peel.truss.peel_tangent_correction` member by member:
     row ``r`` is peeling member ``k = p_col[r]`` (its ``X_e``, ``n_p``,
     ``l0``, ``l_p``, ``EA``, ``Jb``, ``dJb``) at the junction ``x[:, s_col[r]]``,
-    ``out[r, 3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26)."""
+    ``out[r, 3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26); ``rate``
+    (``(len(p_col), 3)``, or empty) gets ``dl_p/dx_s``."""
     d = np.empty(3)
     q = np.empty(3)
+    dlp = np.empty(3)
+    want_rate = rate.shape[0] > 0
     for r in range(p_col.size):
         k = p_col[r]
         s = s_col[r]
@@ -217,11 +220,14 @@ def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper,
         for i in range(3):
             d[i] /= ln                                          # n
             q[i] = n_p[i, k] - c * d[i]                         # (I - n n^T) n_p
+        for j in range(3):
+            dlp[j] = (f_lam / ls * d[j] + f_c / ln * q[j]) / g    # eq. 26
+            if want_rate:
+                rate[r, j] = dlp[j]
         for i in range(3):
             dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
             for j in range(3):
-                dlp = (f_lam / ls * d[j] + f_c / ln * q[j]) / g   # eq. 26
-                out[r, 3 * i + j] = dr * dlp
+                out[r, 3 * i + j] = dr * dlp[j]
 
 
 @_jit
@@ -440,3 +446,23 @@ def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cov
                 R[fb, c] += F * nv[c]
             if fa >= 0:
                 R[fa, c] -= F * nv[c]
+
+
+@_jit
+def linearized_lp(l_p, idx, start_p, fpos, node_dofs, rate, step,
+                  out):  # pragma: no cover - compiled
+    """``out = l_p`` with ``out[k] += rate[r] . step at start_p[k]`` for the
+    fronts ``k = idx[r]`` (eq. 26's rate times the junction's move: the
+    return map's linearized start); prescribed DOFs do not move."""
+    out[:] = l_p
+    for r in range(idx.size):
+        k = idx[r]
+        f = fpos[start_p[k]]
+        if f < 0:
+            continue
+        acc = 0.0
+        for c in range(3):
+            d = node_dofs[c, f]
+            if d >= 0:
+                acc += rate[r, c] * step[d]
+        out[k] += acc

@@ -141,16 +141,18 @@ def tangent_lower(ms, N_floor, pattern, data):
                             data)
 
 
-def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper):
+def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper, rate=None):
     """:func:`skfem_peel.truss.peel_tangent_correction` of the peeling
     members ``p_col`` at the junctions ``x[:, s_col]``, compiled, every
     array read in place: ``(3, 3, len(p_col))`` (a view of an ``(m, 9)``
-    array)."""
+    array).  ``rate`` (``(len(p_col), 3)``, optional) gets ``dl_p/dx_s``
+    (eq. 26)."""
     m = p_col.size
     out = np.empty((m, 9))
     c, i = _read_only, np.int64
     _kernels().peel_correction(c(x), c(s_col, i), c(X_e), c(n_p), c(p_col, i), c(l0), c(l_p),
-                               c(EA), c(Jb), c(dJb), bool(paper), out)
+                               c(EA), c(Jb), c(dJb), bool(paper), out,
+                               np.empty((0, 3)) if rate is None else rate)
     return out.T.reshape(3, 3, m)
 
 
@@ -237,3 +239,13 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
                         fpos, bool(energies), l_p, active, moving, *ms, R, sums, W, A)
     g = pattern.at_free_dofs(R)                                # eq. 3 at the free DOFs
     return l_p, active, moving, ms, g, sums, ((W, A) if energies else None)
+
+
+def linearized_lp(l_p, idx, start_p, pattern, rate, step):
+    """``l_p`` with the fronts ``idx`` moved by ``rate . step`` at their
+    junctions ``start_p[idx]`` (:meth:`skfem_peel.problem.Problem.warm_start`),
+    compiled: one pass over those fronts, no gathered copies."""
+    out = np.empty(l_p.size)
+    _kernels().linearized_lp(np.asarray(l_p, dtype=float), idx, start_p, pattern.fpos,
+                             pattern.node_dofs, rate, np.asarray(step, dtype=float), out)
+    return out

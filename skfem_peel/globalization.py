@@ -326,7 +326,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
         proof = certain_rejection(problem, it, step, merit) if alpha == 1.0 else None
         if proof is None:
             trial = iterate(problem, state, problem.add_free(it.x, step), stats,
-                            l_p0=it.ev.l_p)
+                            l_p0=problem.warm_start(it.ev, step))
             if not trial.finite():
                 alpha = _cut(stats, merit, alpha, 0.1 * alpha)
                 continue
@@ -368,7 +368,7 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
             if trial is None:        # the cut is sized by the full step's value after all
                 stats.foreseen -= 1
                 trial = iterate(problem, state, problem.add_free(it.x, du), stats,
-                                l_p0=it.ev.l_p)
+                                l_p0=problem.warm_start(it.ev, du))
                 if not trial.finite():
                     alpha = _cut(stats, merit, alpha, 0.1 * alpha)
                     continue
@@ -475,7 +475,8 @@ def _second_order_correction(problem, state, it, trial, du, taut, merit, stats):
         stats.foreseen += 1
         return None
     if trial is None:                   # (the free positions x + du + dc either way)
-        x, l_p0 = problem.add_free(problem.add_free(it.x, du), dc), it.ev.l_p
+        x, l_p0 = problem.add_free(problem.add_free(it.x, du), dc), problem.warm_start(
+            it.ev, du + dc)
     else:
         x, l_p0 = problem.add_free(trial.x, dc), trial.ev.l_p
     soc = iterate(problem, state, x, stats, l_p0=l_p0)

@@ -36,6 +36,9 @@ from .model import index_run
 from .peel import criterion, return_map
 
 EPS = float(np.finfo(float).eps)
+#: Whether a trial's return map starts from the peel lengths linearized by
+#: the last tangent's rates (:meth:`Problem.warm_start`), not the iterate's.
+LINEARIZED_WARM_START = True
 
 
 @dataclass
@@ -154,6 +157,8 @@ class Problem:
         self.model = m = model
         self.formulation = formulation
         self.phi_fn = criterion(formulation)
+        # the last tangent's eq. 26 rates of its moving fronts: (evaluation, fronts, rates)
+        self._rate: Optional[tuple] = None
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
         # the peeling members' entries: views when they are one run of
@@ -374,13 +379,33 @@ class Problem:
             # (whole arrays: the compiled kernel reads the moving fronts' entries in place)
             Jb, dJb = m.adhesion.Jb_all(ev.l_p)
             nodes = self.start_p[idx]
+            rate = np.empty((idx.size, 3))
             corr = peel_tangent_correction(x, m.X_e, m.n_p, self.l0_p, ev.l_p, self.EA_p, Jb,
                                            dJb, self.phi_fn, idx,
                                            compiled=fast.enabled(m.nelems),
-                                           starts=self.start_p)
+                                           starts=self.start_p, rate=rate)
+            self._rate = (ev, idx, rate)
         symmetric = corr is None or self.formulation == "consistent"
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
+
+    def warm_start(self, ev: Evaluation, step: np.ndarray) -> np.ndarray:
+        """Peel lengths to start the return map of ``x + step`` from (the
+        local Newton iterations of eq. 22), ``x`` the positions of ``ev``:
+        ``ev``'s own, and where the tangent at ``ev`` has been formed, those
+        of its moving fronts linearized, ``l_p + (dl_p/dx_s) . dx_s`` (eq.
+        26's rate, ``dx_s`` the step at the junction).  Only a start: the
+        return map's answer is the same to its tolerance."""
+        r = self._rate
+        if not LINEARIZED_WARM_START or r is None or r[0] is not ev or self.pattern is None:
+            return ev.l_p
+        _, idx, rate = r
+        if self._fused:
+            return fast.linearized_lp(ev.l_p, idx, self.start_p, self.pattern, rate, step)
+        ds = self.pattern.end_values(step, np.take(self.start_p, idx))     # (3, m)
+        l_p0 = ev.l_p.copy()
+        l_p0[idx] += np.einsum("ij,ji->i", rate, ds)
+        return l_p0
 
     def convex(self, ev: Evaluation) -> bool:
         """Whether the tangent at ``ev`` is positive definite by construction:

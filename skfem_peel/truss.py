@@ -237,7 +237,7 @@ def tangent_blocks(ms: MemberState, N_floor: float) -> np.ndarray:
 
 
 def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
-                            compiled=None, starts=None):
+                            compiled=None, starts=None, rate=None):
     """Consistent-tangent term for peeling members (eqs. 23-26), ``(3, 3, m)``.
 
     With the front moving, ``l_p`` depends on the junction position through
@@ -250,7 +250,8 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
     number of members, :func:`skfem_peel.fast.enabled`).  ``starts``: the
     junction node of every member, ``x_s`` then being the positions of all
     nodes (``(3, nnodes)``: nothing gathered for the compiled kernel, which
-    reads every array in place).
+    reads every array in place).  ``rate`` (optional, ``(len(idx), 3)``):
+    filled with ``dl_p/dx_s`` of those members (eq. 26).
     """
     idx = np.nonzero(active)[0] if active.dtype == bool else np.asarray(active)
     if idx.size == 0:
@@ -261,7 +262,7 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
     if phi_fn in (phi_paper, phi_consistent) and compiled:
         # the same, compiled
         return fast.peel_correction(x_s, idx if starts is None else starts[idx], X_e, n_p,
-                                    idx, l0, l_p, EA, Jb, dJb, phi_fn is phi_paper)
+                                    idx, l0, l_p, EA, Jb, dJb, phi_fn is phi_paper, rate)
     x_s = x_s[sl] if starts is None else np.take(x_s, starts[idx], axis=1)
     l, n, c, l_star, lam_e = front_kinematics(x_s, X_e[sl], n_p[sl],
                                               l0[idx], l_p[idx])
@@ -276,4 +277,6 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
     dphi_dx = -f_lam / l_star * n - f_c / l * q
     g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJ
     dlp_dx = -dphi_dx / g                          # eq. 26
+    if rate is not None:
+        rate[:] = dlp_dx.T
     return dr_dlp[:, None, :] * dlp_dx[None, :, :]

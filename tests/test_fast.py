@@ -345,6 +345,47 @@ def test_fused_return_map_without_trial_matches_numpy(kernel):
     np.testing.assert_allclose(b.l_p, root.l_p, rtol=1e-11, atol=1e-12)
 
 
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_linearized_warm_start(formulation, kernel):
+    """Problem.warm_start: the moving fronts' peel lengths moved by eq. 26's
+    rate of the last tangent, a first-order prediction of the return map at
+    the trial (its error falls as the step squared, the iterate's own peel
+    lengths only as the step); compiled and NumPy alike."""
+    from skfem_peel.problem import Problem
+
+    rng = np.random.default_rng(11)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    x = m.X + rng.normal(scale=0.3, size=m.X.shape) + [[0], [0], [0.4]]
+    l_p_n = rng.uniform(0.0, 0.3, m.npeel)
+    detached = np.zeros(m.npeel, bool)
+    direction = rng.normal(size=3 * m.nnodes)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        pb = Problem(m, formulation)
+        ev = pb.evaluate(x.copy(), l_p_n, detached)
+        mv = ev.moving
+        assert mv.sum() > 10
+        d = direction[pb.free_flat]
+        assert pb.warm_start(ev, d) is ev.l_p           # no tangent at ev yet
+        pb.tangent(ev.ms.geometry.x if ev.ms.lean else x, ev)
+        errs = []
+        for h in (1e-4, 5e-5):
+            step = h * d
+            l_p0 = pb.warm_start(ev, step)
+            assert np.array_equal(l_p0[~mv], ev.l_p[~mv])
+            xt = pb.add_free(x, step)
+            exact = pb.evaluate(xt, l_p_n, detached).l_p
+            e_lin = np.abs(l_p0 - exact)[mv].max()
+            e_old = np.abs(ev.l_p - exact)[mv].max()
+            assert e_lin < 1e-2 * e_old
+            errs.append(e_lin)
+        assert errs[1] < 0.4 * errs[0]                   # second order: a quarter
+        out[name] = pb.warm_start(ev, 1e-4 * d)
+    np.testing.assert_allclose(out["numba"], out["numpy"], rtol=1e-12, atol=1e-14)
+
+
 def test_detachment_runs_agree(kernel):
     """Finite bonded lengths (strips detach one after another): the same
     events and history with either kernel."""
