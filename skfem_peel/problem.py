@@ -22,6 +22,7 @@ whose minimum over ``l_p`` at fixed junctions is the return map: the reduced
 potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
+import weakref
 from dataclasses import InitVar, dataclass, field
 from typing import Any, NamedTuple, Optional
 
@@ -157,7 +158,8 @@ class Problem:
         self.model = m = model
         self.formulation = formulation
         self.phi_fn = criterion(formulation)
-        # the last tangent's eq. 26 rates of its moving fronts: (evaluation, fronts, rates)
+        # the last tangent's eq. 26 rates of its moving fronts: (weak reference to
+        # its evaluation, fronts, rates)
         self._rate: Optional[tuple] = None
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
@@ -384,7 +386,8 @@ class Problem:
                                            dJb, self.phi_fn, idx,
                                            compiled=fast.enabled(m.nelems),
                                            starts=self.start_p, rate=rate)
-            self._rate = (ev, idx, rate)
+            # (the evaluation by a weak reference: the rates must not keep it alive)
+            self._rate = (weakref.ref(ev), idx, rate)
         symmetric = corr is None or self.formulation == "consistent"
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
@@ -397,7 +400,7 @@ class Problem:
         26's rate, ``dx_s`` the step at the junction).  Only a start: the
         return map's answer is the same to its tolerance."""
         r = self._rate
-        if not LINEARIZED_WARM_START or r is None or r[0] is not ev or self.pattern is None:
+        if not LINEARIZED_WARM_START or r is None or r[0]() is not ev or self.pattern is None:
             return ev.l_p
         _, idx, rate = r
         if self._fused:
