@@ -465,4 +465,5 @@ def linearized_lp(l_p, idx, start_p, fpos, node_dofs, rate, step,
             d = node_dofs[c, f]
             if d >= 0:
                 acc += rate[r, c] * step[d]
-        out[k] += acc
+        if np.isfinite(acc):            # (a rate of a front at its slope's zero: no start)
+            out[k] += acc

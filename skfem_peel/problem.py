@@ -406,8 +406,9 @@ class Problem:
         if self._fused:
             return fast.linearized_lp(ev.l_p, idx, self.start_p, self.pattern, rate, step)
         ds = self.pattern.end_values(step, np.take(self.start_p, idx))     # (3, m)
+        move = np.einsum("ij,ji->i", rate, ds)
         l_p0 = ev.l_p.copy()
-        l_p0[idx] += np.einsum("ij,ji->i", rate, ds)
+        l_p0[idx] += np.where(np.isfinite(move), move, 0.0)
         return l_p0
 
     def convex(self, ev: Evaluation) -> bool:
