@@ -290,9 +290,13 @@ def main(argv=None):
                    path={})
     old = json.loads(out.read_text()) if out.exists() else {}
     results["large_runs"] = old.get("large_runs", {})     # solver_large.py's
+    # the commit each part ran on (a part kept from an earlier run keeps its own)
+    for part in ("robustness", "path"):
+        results[f"{part}_current"] = results["current"]
     if a.only:
         keep = "path" if a.only == "robustness" else "robustness"
         results[keep] = old.get(keep, {})
+        results[f"{keep}_current"] = old.get(f"{keep}_current", old.get("current"))
     try:
         cs = cases(a.quick) if a.only != "path" else []
         for name, checkout in (("current", ROOT), ("baseline", base)) if cs else ():
