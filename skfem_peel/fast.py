@@ -72,19 +72,19 @@ def _kernels():
     return _KERNELS["module"]
 
 
-def _read_only(a, dtype=np.float64):
-    """``a`` as a read-only array of ``dtype``, a view where it already has
-    that dtype (its layout kept: the model's front arrays are strided views
-    of the scene's columns, and a contiguous copy of them would cost 48 bytes
-    per front at every call): an input of a compiled kernel then has one
-    numba type whoever made it (numba compiles a specialization per
-    combination of writeable flags and integer widths, about half a second
-    each).
+def _read_only(a, dtype=np.float64, layout=False):
+    """``a`` as a read-only, C-ordered array of ``dtype`` (a view where it
+    already is one): an input of a compiled kernel then has one numba type
+    whoever made it (numba compiles a specialization per combination of
+    writeable flags, integer widths and layouts, about half a second each).
+    With ``layout`` the layout is kept instead: the model's front arrays are
+    strided views of the scene's columns, and a contiguous copy of them would
+    cost 48 bytes per front at every call.
 
     >>> v = _read_only(np.arange(3)); v.dtype, v.flags.writeable
     (dtype('float64'), False)
     """
-    v = np.asarray(a, dtype=dtype).view()
+    v = (np.asarray(a, dtype=dtype) if layout else np.ascontiguousarray(a, dtype=dtype)).view()
     v.flags.writeable = False
     return v
 
@@ -150,8 +150,8 @@ def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper, rate
     m = p_col.size
     out = np.empty((m, 9))
     c, i = _read_only, np.int64
-    _kernels().peel_correction(c(x), c(s_col, i), c(X_e), c(n_p), c(p_col, i), c(l0), c(l_p),
-                               c(EA), c(Jb), c(dJb), bool(paper), out,
+    _kernels().peel_correction(c(x), c(s_col, i), c(X_e, layout=True), c(n_p, layout=True),
+                               c(p_col, i), c(l0), c(l_p), c(EA), c(Jb), c(dJb), bool(paper), out,
                                np.empty((0, 3)) if rate is None else rate)
     return out.T.reshape(3, 3, m)
 

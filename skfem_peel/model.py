@@ -225,8 +225,8 @@ def compile_scene(scene: Scene) -> Model:
         E=c["E"] if one else c["E"][elem_strip], A=c["A"] if one else c["A"][elem_strip],
         elem_strip=elem_strip.astype(it), elem_segment=elem_segment.astype(it),
         peel_elem=last[peel_strip].astype(it), peel_strip=peel_strip.astype(it),
-        front_node=front_node.astype(it), X_e=c["front"][:, peel_cols],
-        n_p=c["n_p"][:, peel_cols], b=adhesion.b,
+        front_node=front_node.astype(it), X_e=_columns(c["front"], peel_cols),
+        n_p=_columns(c["n_p"], peel_cols), b=adhesion.b,
         J=J_start, adhesion=adhesion,
         bonded=c["bonded"][peel_cols],
         dof=dof, presc_dofs=pd[order], presc_u=np.array(pu)[order],
@@ -239,6 +239,14 @@ def compile_scene(scene: Scene) -> Model:
     _check_mechanisms(model)
     return model
 
+
+
+def _columns(a: np.ndarray, cols) -> np.ndarray:
+    """The columns ``cols`` (a slice or indices, :func:`index_run`) of the
+    ``(3, n)`` array ``a``: a view for a slice, else a C-ordered copy (NumPy
+    gives column gathers in Fortran order; the compiled kernels then see one
+    layout of a copy)."""
+    return a[:, cols] if isinstance(cols, slice) else np.ascontiguousarray(a[:, cols])
 
 
 def index_run(idx: np.ndarray):

@@ -386,6 +386,40 @@ def test_linearized_warm_start(formulation, kernel):
     np.testing.assert_allclose(out["numba"], out["numpy"], rtol=1e-12, atol=1e-14)
 
 
+def test_one_compiled_specialization_per_layout(kernel, monkeypatch):
+    """The eq. 26 kernel is called with one numba type whoever calls it (the
+    global tangent, the local relaxation) but for the layout of the front
+    arrays: a view of the scene's columns, or a C-ordered array — no
+    specialization for a writeable flag, an integer width or a Fortran-ordered
+    gather, each of which numba would compile anew inside a solve (half a
+    second each)."""
+    from skfem_peel import _kernels, newton
+
+    from scenes import stalk_network
+
+    kernel("numba")
+    monkeypatch.setattr(newton, "RELAX_MIN_NODES", 0)       # the relaxation too
+    mixed = sp.Scene()      # peeling strips 0, 2, 3: the model gathers their columns
+    top = mixed.add_node([2.0, 1.0, 20.0])
+    j = mixed.add_node([0.0, 0.0, 5.0])
+    for k in range(3):
+        d = np.array([np.cos(2.1 * k), np.sin(2.1 * k), 0.0])
+        mixed.add_peeling_strip(j, front=3.0 * d, n_p=d, E=3.0, A=1.0, b=1.0, J=0.01)
+        if k == 0:
+            mixed.add_strip(top, j, E=30.0, A=1.0)
+    mixed.prescribe(top, [10.0, 5.0, 40.0])
+    for scene in (stalk_network()[0], mixed):
+        m = scene.compile()
+        assert m.X_e.flags.c_contiguous or np.shares_memory(m.X_e, scene.columns()["front"])
+        res = sp.solve(m, increments=10, tension_only="slack", formulation="consistent")
+        assert res.status == "completed" and res.peel_length[-1].max() > 0
+    sigs = _kernels.peel_correction.signatures
+    assert sigs
+    fronts = (2, 3)                                  # X_e, n_p
+    assert len({tuple(t for i, t in enumerate(sg) if i not in fronts) for sg in sigs}) == 1
+    assert {sg[i].layout for sg in sigs for i in fronts} <= {"A", "C"}
+
+
 def test_detachment_runs_agree(kernel):
     """Finite bonded lengths (strips detach one after another): the same
     events and history with either kernel."""
