@@ -86,6 +86,7 @@ def _touch_kernels(sc):
     it = iterate(pb, st, x, Stats())
     assert it.ev.moving.any()
     pb.tangent(it.x, it.ev)
+    pb.warm_start(it.ev, np.zeros(pb.free.size))      # (the linearized return-map start)
     # the eq. 26 blocks of the local relaxation (gathered, C-ordered front arrays)
     from skfem_peel.truss import peel_tangent_correction
     mv = np.nonzero(it.ev.moving)[0]
