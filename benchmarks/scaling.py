@@ -91,7 +91,8 @@ def _touch_kernels(sc):
     from skfem_peel.truss import peel_tangent_correction
     mv = np.nonzero(it.ev.moving)[0]
     Jb, dJb = m.adhesion.Jb(mv, it.ev.l_p[mv])
-    peel_tangent_correction(np.take(it.x, pb.start_p[mv], axis=1), np.ascontiguousarray(m.X_e[:, mv]),
+    peel_tangent_correction(np.take(it.x, pb.start_p[mv], axis=1),
+                            np.ascontiguousarray(m.X_e[:, mv]),
                             np.ascontiguousarray(m.n_p[:, mv]), pb.l0_p[mv], it.ev.l_p[mv],
                             pb.EA_p[mv], Jb, dJb, pb.phi_fn, np.arange(mv.size), compiled=True)
     pb.second_order_forces(it.ev, np.ones(pb.free.size))

@@ -128,7 +128,8 @@ def section(res):
                 "(`benchmarks/solver_large.py`, one run each, glibc malloc settings of the "
                 "scaling study):", "",
                 "| members | formulation | status | Newton its | factorizations | time [s] | "
-                "its per increment | peak RSS [MB] | run |", "|---|---|---|---|---|---|---|---|---|"]
+                "its per increment | peak RSS [MB] | run |",
+                "|---|---|---|---|---|---|---|---|---|"]
         for key, r in sorted(runs.items()):
             per = " ".join(str(i["iterations"]) for i in r.get("increments", []))
             secs = r.get("seconds", sum(i["seconds"] for i in r.get("increments", [])))

@@ -376,6 +376,7 @@ class Problem:
         if taut is not None and len(taut):
             ms = ms.taut(taut, self.EA, self.anticipated_force(ev, taut))
         corr, nodes = None, None
+        self._rate = None                 # (a tangent without moving fronts has none)
         idx = np.nonzero(ev.moving)[0]
         if idx.size:
             # (whole arrays: the compiled kernel reads the moving fronts' entries in place)

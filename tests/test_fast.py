@@ -364,12 +364,13 @@ def test_linearized_warm_start(formulation, kernel):
     for name in ("numpy", "numba"):
         kernel(name)
         pb = Problem(m, formulation)
-        ev = pb.evaluate(x.copy(), l_p_n, detached)
+        xe = x.copy()
+        ev = pb.evaluate(xe, l_p_n, detached)           # (moves the fronts in xe)
         mv = ev.moving
         assert mv.sum() > 10
         d = direction[pb.free_flat]
         assert pb.warm_start(ev, d) is ev.l_p           # no tangent at ev yet
-        pb.tangent(ev.ms.geometry.x if ev.ms.lean else x, ev)
+        pb.tangent(xe, ev)
         errs = []
         for h in (1e-4, 5e-5):
             step = h * d
