@@ -240,6 +240,10 @@ class Instrument:
         self._wrap_qdldl()
         self._wrap(solver.Problem, "evaluate", "Problem.evaluate")
         self._wrap(solver.Problem, "tangent", "Problem.tangent")
+        # a tangent is assembled, or (a taut remodel of the same iterate) the
+        # last one updated at the members it models taut
+        self._wrap(solver.Problem, "_assemble", "Problem.assemble")
+        self._wrap(solver.Problem, "_with_taut", "Problem.taut_update")
         self._wrap(solver.Problem, "__init__", "setup")
         self._wrap(solver.Problem, "mechanism_nodes", "mechanism_nodes")
         from skfem_peel import result

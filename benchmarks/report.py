@@ -187,8 +187,9 @@ def windows(sc, path):
 
 
 #: the operations of an iteration, by the instrumented calls that time them
-OPS = (("evaluation", "Problem.evaluate"), ("tangent", "Problem.tangent"),
-       ("factorization", "qdldl.update"), ("solve", "linear_solve"))
+OPS = (("evaluation", "Problem.evaluate"), ("tangent", "Problem.assemble"),
+       ("taut update", "Problem.taut_update"), ("factorization", "qdldl.update"),
+       ("solve", "linear_solve"))
 
 
 def _op_costs(m):

@@ -87,6 +87,11 @@ def _touch_kernels(sc):
     assert it.ev.moving.any()
     pb.tangent(it.x, it.ev)
     pb.warm_start(it.ev, np.zeros(pb.free.size))      # (the linearized return-map start)
+    # the consistent criterion's blocks go straight into the triangle
+    pc = Problem(m, "consistent", "slack")
+    itc = iterate(pc, st, x.copy(), Stats())
+    assert itc.ev.moving.any()
+    pc.tangent(itc.x, itc.ev)
     # the eq. 26 blocks of the local relaxation (gathered, C-ordered front arrays)
     from skfem_peel.truss import peel_tangent_correction
     mv = np.nonzero(it.ev.moving)[0]

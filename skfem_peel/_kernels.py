@@ -189,6 +189,36 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
     return phi, g, lam
 
 
+@_inline
+def _front_block(x, s, X_e, n_p, k, l0, l_p, EA, Jb, dJb, paper, d, q, dlp,
+                 b):  # pragma: no cover - compiled
+    """Peeling member ``k`` at the junction ``x[:, s]``: ``b[3 i + j] =
+    (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26) and ``dlp = dl_p/dx_s``
+    (``d``, ``q``: work arrays of 3)."""
+    lp = l_p[k]
+    for i in range(3):
+        d[i] = X_e[i, k] + lp * n_p[i, k] - x[i, s]             # eq. 8
+    ln = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    c = (n_p[0, k] * d[0] + n_p[1, k] * d[1] + n_p[2, k] * d[2]) / ln
+    ls = l0[k] + lp                                         # eq. 11
+    lam = ln / ls
+    ea = EA[k]
+    eps = np.log(lam)
+    N = ea * eps / lam
+    dN_dlam = ea * (1.0 - eps) / (lam * lam)
+    _, f_lam, f_c = _criterion(lam, 1.0 / lam, c, ea, Jb[k], paper)
+    g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln - dJb[k]
+    for i in range(3):
+        d[i] /= ln                                          # n
+        q[i] = n_p[i, k] - c * d[i]                         # (I - n n^T) n_p
+    for j in range(3):
+        dlp[j] = (f_lam / ls * d[j] + f_c / ln * q[j]) / g    # eq. 26
+    for i in range(3):
+        dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
+        for j in range(3):
+            b[3 * i + j] = dr * dlp[j]
+
+
 @_jit
 def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper,
                     out, rate):  # pragma: no cover - compiled
@@ -202,32 +232,39 @@ def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper,
     dlp = np.empty(3)
     want_rate = rate.shape[0] > 0
     for r in range(p_col.size):
-        k = p_col[r]
-        s = s_col[r]
-        lp = l_p[k]
-        for i in range(3):
-            d[i] = X_e[i, k] + lp * n_p[i, k] - x[i, s]             # eq. 8
-        ln = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        c = (n_p[0, k] * d[0] + n_p[1, k] * d[1] + n_p[2, k] * d[2]) / ln
-        ls = l0[k] + lp                                         # eq. 11
-        lam = ln / ls
-        ea = EA[k]
-        eps = np.log(lam)
-        N = ea * eps / lam
-        dN_dlam = ea * (1.0 - eps) / (lam * lam)
-        _, f_lam, f_c = _criterion(lam, 1.0 / lam, c, ea, Jb[k], paper)
-        g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln - dJb[k]
-        for i in range(3):
-            d[i] /= ln                                          # n
-            q[i] = n_p[i, k] - c * d[i]                         # (I - n n^T) n_p
-        for j in range(3):
-            dlp[j] = (f_lam / ls * d[j] + f_c / ln * q[j]) / g    # eq. 26
-            if want_rate:
-                rate[r, j] = dlp[j]
-        for i in range(3):
-            dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
+        _front_block(x, s_col[r], X_e, n_p, p_col[r], l0, l_p, EA, Jb, dJb, paper,
+                     d, q, dlp, out[r])
+        if want_rate:
             for j in range(3):
-                out[r, 3 * i + j] = dr * dlp[j]
+                rate[r, j] = dlp[j]
+
+
+@_jit
+def peel_into(x, starts, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, fpos, slot, rate,
+              data):  # pragma: no cover - compiled
+    """The blocks of :func:`peel_correction` (consistent criterion:
+    symmetric) of the peeling members ``p_col`` added straight into the
+    triangle ``data`` at the diagonal block of each one's junction
+    ``starts[k]`` (``slot``: the pattern's ``lower_slot``,
+    -1 above the diagonal or at a prescribed DOF): no blocks stored, none
+    summed per junction first.  ``rate`` gets ``dl_p/dx_s``."""
+    d = np.empty(3)
+    q = np.empty(3)
+    dlp = np.empty(3)
+    b = np.empty(9)
+    for r in range(p_col.size):
+        k = p_col[r]
+        s = starts[k]
+        _front_block(x, s, X_e, n_p, k, l0, l_p, EA, Jb, dJb, False, d, q, dlp, b)
+        for j in range(3):
+            rate[r, j] = dlp[j]
+        f = fpos[s]
+        if f < 0:
+            continue
+        for m in range(9):
+            t = slot[9 * f + m]
+            if t >= 0:
+                data[t] += b[m]
 
 
 @_jit

@@ -243,7 +243,7 @@ class Pattern:
         ``fast`` extra: the blocks are never stored)."""
         if not fast.enabled(self.t0.size):
             return self.assemble(tangent_blocks(ms, N_floor), ss_extra, start_nodes, symmetric)
-        if self.lower_slot is not None and not self.has_full:
+        if self.writes_triangle:
             # QDLDL's triangle written directly (no sources, no gather)
             data = np.empty(self.nnz_lower)
             fast.tangent_lower(ms, N_floor, self, data)
@@ -253,6 +253,14 @@ class Pattern:
         fast.tangent_sources(ms, N_floor, self, src)
         rows = self._add_node_blocks(src, ss_extra, start_nodes)
         return Tangent(self, src, symmetric, rows)
+
+    @property
+    def writes_triangle(self) -> bool:
+        """Whether :meth:`assemble_state` writes QDLDL's triangle directly
+        (the compiled kernels, a direct pattern without the full matrix's
+        indices): its tangent then has no sources, only the triangle."""
+        return (self.lower_slot is not None and not self.has_full
+                and fast.enabled(self.t0.size))
 
     def _add_node_blocks(self, src, ss_extra, start_nodes):
         """Add the blocks ``ss_extra`` (3, 3, m) to the diagonal blocks of
@@ -433,6 +441,41 @@ class Tangent:
         src = self.src.copy()
         d = src[:9 * self.pattern.nfn].reshape(self.pattern.nfn, 9)
         np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
+        return self._derived(src)
+
+    def with_member_blocks(self, members, dk):
+        """``K`` plus the element matrices ``[[dk, -dk], [-dk, dk]]`` of the
+        ``members`` (m,) (``dk`` (m, 9), symmetric 3x3 blocks flattened; the
+        entries of prescribed DOFs are dropped): a change of a few members'
+        stiffness without assembling again (the taut remodel of a step)."""
+        p = self.pattern
+        members = np.asarray(members)
+        dk = np.asarray(dk, dtype=float).reshape(-1, 9)
+        fa, fb = p.fpos[p.t0[members]], p.fpos[p.t1[members]]
+        q = np.arange(9)
+        pos = np.minimum(np.searchsorted(p.internal, members), max(p.internal.size - 1, 0))
+        inner = (np.nonzero(p.internal[pos] == members)[0] if p.internal.size
+                 else np.zeros(0, np.int64))
+        off = 9 * p.nfn + 9 * pos[inner, None] + q              # (k, 9) off-diagonal sources
+        if self.src is None:                   # the triangle: add its entries
+            assert p.lower_slot is not None, \
+                "member blocks need the sources or the triangle's slots"
+            new = self._derived(None)
+            new._upper = U = self._upper.copy()
+            for f in (fa, fb):
+                ok = np.nonzero(f >= 0)[0]
+                slots = p.lower_slot[9 * f[ok, None] + q]
+                keep = slots >= 0
+                np.add.at(U.data, slots[keep], dk[ok][keep])
+            slots = p.lower_slot[off]
+            keep = slots >= 0
+            np.add.at(U.data, slots[keep], -dk[inner][keep])
+            return new
+        src = self.src.copy()
+        for f in (fa, fb):
+            ok = np.nonzero(f >= 0)[0]
+            np.add.at(src, 9 * f[ok, None] + q, dk[ok])
+        np.add.at(src, off, -dk[inner])
         return self._derived(src)
 
     def __matmul__(self, v):

@@ -156,6 +156,19 @@ def peel_correction(x, s_col, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, paper, rate
     return out.T.reshape(3, 3, m)
 
 
+def peel_into(x, starts, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, pattern, rate, data):
+    """The consistent criterion's eq. 26 blocks of the peeling members
+    ``p_col`` (junctions ``x[:, starts[p_col]]``) added into ``data``, the
+    triangle QDLDL factors (:attr:`skfem_peel.assembly.Pattern.lower_slot`
+    order), compiled, every array read in place; ``rate`` (``(len(p_col),
+    3)``) gets ``dl_p/dx_s``."""
+    c, i = _read_only, np.int64
+    _kernels().peel_into(c(x), c(starts, starts.dtype), c(X_e, layout=True), c(n_p, layout=True),
+                         c(p_col, i), c(l0), c(l_p), c(EA), c(Jb), c(dJb),
+                         c(pattern.fpos, pattern.fpos.dtype),
+                         c(pattern.lower_slot, pattern.lower_slot.dtype), rate, data)
+
+
 def node_sums(fp, blocks, nfn):
     """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
     skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""

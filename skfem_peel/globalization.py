@@ -313,6 +313,13 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     taut (:func:`first_direction`).  A trial whose rejection is certain
     (:func:`certain_rejection`) is not evaluated: the search goes on from
     what proves it."""
+    try:
+        return _search(problem, state, it, du, merit, cfg, stats, watchdog, taut)
+    finally:
+        problem.forget_tangent()        # (held for a remodel of this iterate)
+
+
+def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
     du = _capped(du, cfg)
     free = problem.free_flat
     alpha = 1.0

@@ -30,16 +30,19 @@ import numpy as np
 
 from .assembly import Pattern, Tangent
 from . import fast
-from .truss import (Geometry, MemberState, frozen, internal_forces, member_state,
-                    peel_tangent_correction)
+from .truss import (Geometry, MemberState, frozen, internal_forces, member_blocks,
+                    member_state, peel_tangent_correction)
 from .linsolve import LinearSolver
 from .model import index_run
-from .peel import criterion, return_map
+from .peel import criterion, phi_consistent, return_map
 
 EPS = float(np.finfo(float).eps)
 #: Whether a trial's return map starts from the peel lengths linearized by
 #: the last tangent's rates (:meth:`Problem.warm_start`), not the iterate's.
 LINEARIZED_WARM_START = True
+#: Whether a remodel of the same iterate with more members taut changes only
+#: their blocks of the last tangent (:meth:`Problem.tangent`), not assembles.
+TAUT_UPDATE = True
 
 
 @dataclass
@@ -161,6 +164,9 @@ class Problem:
         # the last tangent's eq. 26 rates of its moving fronts: (weak reference to
         # its evaluation, fronts, rates)
         self._rate: Optional[tuple] = None
+        # the last tangent, for a remodel of the same iterate (:meth:`tangent`):
+        # (weak references to its evaluation and positions, its taut members, it)
+        self._last: Optional[tuple] = None
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
         # the peeling members' entries: views when they are one run of
@@ -371,26 +377,68 @@ class Problem:
         slack members modelled as taut: their axial stiffness ``EA / l*`` and
         the geometric stiffness of the force they are to carry
         (:meth:`anticipated_force`)."""
+        taut = np.zeros(0, np.int64) if taut is None else np.asarray(taut)
+        last = self._last
+        if TAUT_UPDATE and last is not None and last[0]() is ev and last[1]() is x \
+                and np.all(np.isin(last[2], taut)):
+            # the same iterate with more members taut: only their blocks change
+            # (a taut remodel of a rejected step; eq. 26's blocks and rates stay)
+            K = self._with_taut(ev, last[3], np.setdiff1d(taut, last[2]))
+            self._last = (last[0], last[1], taut, K)
+            return K
+        K = self._assemble(x, ev, taut)
+        self._last = (weakref.ref(ev), weakref.ref(x), taut, K)
+        return K
+
+    def forget_tangent(self) -> None:
+        """Drop the last tangent (held for a remodel of its iterate by
+        :meth:`tangent`: the line search is over)."""
+        self._last = None
+
+    def _with_taut(self, ev: Evaluation, K: Tangent, members: np.ndarray) -> Tangent:
+        """``K`` with the slack ``members`` modelled as taut, as
+        :meth:`_assemble` would make it: their blocks (eqs. 23-25) with axial
+        stiffness ``EA / l*`` and the force they are to carry
+        (:meth:`anticipated_force`) in place of their slack ones."""
+        if members.size == 0:
+            return K
+        ms = ev.ms
+        n, l = ms.unit(members), ms.l[members]
+        l_star = self.model.l0[members].astype(float)           # eq. 11, these members only
+        k = self.peel_of[members]
+        l_star[k >= 0] += ev.l_p[k[k >= 0]]
+        old = member_blocks(n, l, ms.N[members], ms.dN_dl[members], self.N_floor)
+        new = member_blocks(n, l, self.anticipated_force(ev, members),
+                            self.EA[members] / l_star, self.N_floor)
+        return K.with_member_blocks(members, (new - old).reshape(9, -1).T)
+
+    def _assemble(self, x: np.ndarray, ev: Evaluation, taut: np.ndarray) -> Tangent:
         m = self.model
         ms = ev.ms
-        if taut is not None and len(taut):
+        if len(taut):
             ms = ms.taut(taut, self.EA, self.anticipated_force(ev, taut))
         corr, nodes = None, None
         self._rate = None                 # (a tangent without moving fronts has none)
         idx = np.nonzero(ev.moving)[0]
+        assert self.pattern is not None, "no free DOF: nothing to assemble"
         if idx.size:
             # (whole arrays: the compiled kernel reads the moving fronts' entries in place)
             Jb, dJb = m.adhesion.Jb_all(ev.l_p)
-            nodes = self.start_p[idx]
             rate = np.empty((idx.size, 3))
+            # (the weak reference: the rates must not keep the evaluation alive)
+            self._rate = (weakref.ref(ev), idx, rate)
+            if self.phi_fn is phi_consistent and self.pattern.writes_triangle:
+                # symmetric blocks: added straight into the triangle (one pass)
+                K = self.pattern.assemble_state(ms, self.N_floor)
+                fast.peel_into(x, self.start_p, m.X_e, m.n_p, idx, self.l0_p, ev.l_p,
+                               self.EA_p, Jb, dJb, self.pattern, rate, K.upper.data)
+                return K
+            nodes = self.start_p[idx]
             corr = peel_tangent_correction(x, m.X_e, m.n_p, self.l0_p, ev.l_p, self.EA_p, Jb,
                                            dJb, self.phi_fn, idx,
                                            compiled=fast.enabled(m.nelems),
                                            starts=self.start_p, rate=rate)
-            # (the evaluation by a weak reference: the rates must not keep it alive)
-            self._rate = (weakref.ref(ev), idx, rate)
         symmetric = corr is None or self.formulation == "consistent"
-        assert self.pattern is not None, "no free DOF: nothing to assemble"
         return self.pattern.assemble_state(ms, self.N_floor, corr, nodes, symmetric)
 
     def warm_start(self, ev: Evaluation, step: np.ndarray) -> np.ndarray:

@@ -225,10 +225,17 @@ def tangent_blocks(ms: MemberState, N_floor: float) -> np.ndarray:
     (zero-force) and slack members from making the system singular; it does
     not change the residual, so converged states are exact.
     """
-    n = ms.n
-    floor = N_floor / ms.l
-    geo = np.maximum(ms.N / ms.l, floor)
-    ax = np.maximum(ms.dN_dl, floor)
+    return member_blocks(ms.n, ms.l, ms.N, ms.dN_dl, N_floor)
+
+
+def member_blocks(n: np.ndarray, l: np.ndarray, N: np.ndarray, dN_dl: np.ndarray,
+                  N_floor: float) -> np.ndarray:
+    """The blocks of :func:`tangent_blocks` ``(3, 3, m)`` of members with unit
+    vectors ``n`` (3, m), lengths ``l``, forces ``N`` and axial stiffnesses
+    ``dN/dl`` (eqs. 23-25; the floors as there)."""
+    floor = N_floor / l
+    geo = np.maximum(N / l, floor)
+    ax = np.maximum(dN_dl, floor)
     k = (ax - geo) * n[:, None, :] * n[None, :, :]          # (ax - geo) n n^T
     k[0, 0] += geo
     k[1, 1] += geo

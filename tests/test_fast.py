@@ -481,3 +481,78 @@ def test_add_free_agrees(kernel):
     want = x0.copy()
     want[pb.free_comp, pb.free_node] += du
     np.testing.assert_array_equal(out["numpy"], want)
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+@pytest.mark.parametrize("backend", ["qdldl", "superlu"])
+@pytest.mark.parametrize("name", ["numpy", "numba"])
+def test_taut_remodel_updates_the_last_tangent(formulation, backend, name, kernel):
+    """A remodel of the same iterate with more slack members modelled taut
+    changes only their blocks of the last tangent: the matrix a fresh
+    assembly gives (QDLDL's triangle after the sources are released, the
+    sources of SuperLU's pattern, both kernels, moving fronts), and the
+    update is taken only for the same evaluation and a taut set that keeps
+    the last one's members."""
+    from skfem_peel.problem import Problem
+
+    rng = np.random.default_rng(11)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    kernel(name)
+    pb = Problem(m, formulation, "slack", linear_solver=backend)
+    x = m.X + rng.normal(scale=0.5, size=m.X.shape) + [[0], [0], [0.4]]
+    ev = pb.evaluate(x, np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    slack = np.nonzero(ev.ms.slack)[0]
+    inner = pb.pattern.fpos[m.t[:, slack]]
+    assert ev.moving.any() and (inner >= 0).all(0).sum() >= 3 and (inner < 0).any(0).sum() >= 1
+    first, more = slack[::3], np.union1d(slack[::3], slack[1::3])
+    calls = []
+    assemble = pb._assemble
+    pb._assemble = lambda *a: calls.append(1) or assemble(*a)
+    K1 = pb.tangent(x, ev, first)
+    K1.upper                                       # (the triangle, as a factorization makes it)
+    K1.release_sources() if backend == "qdldl" else None
+    assert (K1.src is None) == (backend == "qdldl")
+    K2 = pb.tangent(x, ev, more)                   # the remodel: an update of K1
+    assert len(calls) == 1
+    want = assemble(x, ev, more).full.toarray()
+    assert np.abs(want - K1.full.toarray()).max() > 1e-3 * np.abs(want).max()
+    np.testing.assert_allclose(K2.full.toarray(), want, rtol=0, atol=1e-13 * np.abs(want).max())
+    np.testing.assert_allclose(K2.upper.toarray(), np.triu(0.5 * (want + want.T)), rtol=0,
+                               atol=1e-13 * np.abs(want).max())
+    pb.tangent(x, ev, first)                       # fewer taut members: assembled
+    assert len(calls) == 2
+    x2 = x.copy()
+    ev2 = pb.evaluate(x2, np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    pb.tangent(x2, ev2, more)                      # another evaluation: assembled
+    assert len(calls) == 3
+    pb.forget_tangent()
+    pb.tangent(x2, ev2, np.union1d(more, slack))   # forgotten: assembled
+    assert len(calls) == 4
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_peel_blocks_into_the_triangle_match_numpy(formulation, kernel):
+    """The consistent criterion's eq. 26 blocks added straight into QDLDL's
+    triangle by the compiled kernel (no blocks stored, none summed per
+    junction) give the NumPy tangent and rates; the paper's non-symmetric
+    blocks go the summed way, which must agree too."""
+    from skfem_peel.problem import Problem
+
+    rng = np.random.default_rng(5)
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    ref, pb = (Problem(m, formulation, "slack", linear_solver="qdldl") for _ in range(2))
+    x = m.X + rng.normal(scale=0.3, size=m.X.shape) + [[0], [0], [0.6]]
+    kernel("numpy")
+    ev = ref.evaluate(x, np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    assert ev.moving.sum() > 10 and np.unique(ref.start_p[ev.moving]).size < ev.moving.sum()
+    want = ref.tangent(x, ev).full.toarray()
+    rate_want = ref._rate[2]
+    kernel("numba")
+    assert pb.pattern.writes_triangle
+    K = pb.tangent(x, ev)
+    assert K.src is None
+    np.testing.assert_allclose(K.full.toarray(), want, rtol=0, atol=1e-13 * np.abs(want).max())
+    np.testing.assert_allclose(pb._rate[2], rate_want, rtol=1e-12, atol=1e-14)
+    assert (np.abs(want - want.T).max() > 1e-10) == (formulation == "paper")
