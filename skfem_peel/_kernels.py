@@ -504,3 +504,162 @@ def linearized_lp(l_p, idx, start_p, fpos, node_dofs, rate, step,
                 acc += rate[r, c] * step[d]
         if np.isfinite(acc):            # (a rate of a front at its slope's zero: no start)
             out[k] += acc
+
+
+#: (unsigned index arithmetic: numba then indexes without the wraparound
+#: test of negative indices, a third of a triangular solve's time)
+_ONE = np.uint64(1)
+_TWO = np.uint64(2)
+
+
+@_inline
+def _ldl_reach(k, mark, Ap, Ai, Asrc, data, parent, y, flag, stack,
+               work):  # pragma: no cover - compiled
+    """Column ``k`` of the permuted upper triangle scattered into ``y``, and
+    the reach of row ``k`` in the elimination tree into ``stack[top:]``,
+    descendants first (``flag`` marked ``mark``); returns ``(top, A_kk)``."""
+    flag[k] = mark
+    top = stack.size
+    dk = 0.0
+    for p in range(Ap[k], Ap[k + 1]):
+        i = Ai[p]
+        v = data[Asrc[p]]
+        if i == k:
+            dk += v
+            continue
+        y[i] += v
+        ln = 0
+        while flag[i] != mark:              # the path up to the reach found so far
+            work[ln] = i
+            ln += 1
+            flag[i] = mark
+            i = parent[i]
+        while ln > 0:
+            top -= 1
+            ln -= 1
+            stack[top] = work[ln]
+    return top, dk
+
+
+@_jit
+def ldl_factor(mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y, flag, stack,
+               work, nxt):  # pragma: no cover - compiled
+    """The up-looking LDL^T factorization of the permuted upper triangle
+    (column ``k``: rows ``Ai[Ap[k]:Ap[k+1]]``, values ``data[Asrc[...]]``)
+    into the fixed pattern ``Lp``, ``Li`` (strictly lower CSC, rows
+    ascending in each column; ``parent`` its elimination tree), ``D`` and
+    ``Dinv = 1 / D``: row ``k`` is the sparse triangular solve ``L[:k, :k] D
+    l_k = A[:k, k]`` over its reach, its entries appended to their columns.
+    ``flag`` marks a row's reach with ``mark0 + k`` (unique across calls: no
+    reset).  Returns -1, or the first row with a zero or non-finite pivot."""
+    for k in range(D.size):
+        nxt[k] = Lp[k]
+        top, dk = _ldl_reach(k, mark0 + k, Ap, Ai, Asrc, data, parent, y, flag, stack, work)
+        for t in range(top, stack.size):
+            j = stack[t]
+            yj = y[j]
+            y[j] = 0.0
+            pos = nxt[j]
+            nxt[j] = pos + _ONE
+            for p in range(Lp[j], pos):
+                y[Li[p]] -= Lx[p] * yj
+            lkj = yj * Dinv[j]
+            dk -= yj * lkj
+            Lx[pos] = lkj
+        D[k] = dk
+        if dk == 0.0 or not np.isfinite(dk):   # (y is clean: its entries were consumed)
+            return k
+        Dinv[k] = 1.0 / dk
+    return -1
+
+
+@_jit
+def ldl_refactor(rows, mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y, flag,
+                 stack, work):  # pragma: no cover - compiled
+    """:func:`ldl_factor` of the rows ``rows`` only (ascending, closed under
+    ``parent``: the changed columns and their ancestors, which are the only
+    rows a change of those columns alters).  The position of ``(k, j)`` in
+    column ``j`` is found by bisection; the entries before it are those of
+    the rows below ``k``, recomputed already or unchanged."""
+    for r in range(rows.size):
+        k = rows[r]
+        top, dk = _ldl_reach(k, mark0 + r, Ap, Ai, Asrc, data, parent, y, flag, stack, work)
+        for t in range(top, stack.size):
+            j = stack[t]
+            yj = y[j]
+            y[j] = 0.0
+            lo, hi = Lp[j], Lp[j + 1]       # (k is in column j)
+            while lo < hi:
+                mid = (lo + hi) // _TWO
+                if Li[mid] < k:
+                    lo = mid + _ONE
+                else:
+                    hi = mid
+            for p in range(Lp[j], lo):
+                y[Li[p]] -= Lx[p] * yj
+            lkj = yj * Dinv[j]
+            dk -= yj * lkj
+            Lx[lo] = lkj
+        D[k] = dk
+        if dk == 0.0 or not np.isfinite(dk):
+            return k
+        Dinv[k] = 1.0 / dk
+    return -1
+
+
+@_jit
+def etree_closure(cols, parent, flag, mark, out):  # pragma: no cover - compiled
+    """The columns ``cols`` and all their ancestors in the elimination tree
+    ``parent`` into ``out`` (each once, ``flag`` marked ``mark``); returns
+    how many."""
+    c = 0
+    for i0 in cols:
+        i = i0
+        while i != -1 and flag[i] != mark:
+            flag[i] = mark
+            out[c] = i
+            c += 1
+            i = parent[i]
+    return c
+
+
+@_jit
+def ldl_solve(P, Lp, Li, Lx, Dinv, b, x, out):  # pragma: no cover - compiled
+    """``A out = b`` from ``L D L^T = A[P][:, P]`` (``Dinv = 1 / D``; ``x``:
+    work, n)."""
+    n = Dinv.size
+    for k in range(n):
+        x[k] = b[P[k]]
+    for j in range(n):                      # L (unit diagonal)
+        xj = x[j]
+        for p in range(Lp[j], Lp[j + 1]):
+            x[Li[p]] -= Lx[p] * xj
+    for j in range(n - 1, -1, -1):          # D, then L^T
+        s = x[j] * Dinv[j]
+        for p in range(Lp[j], Lp[j + 1]):
+            s -= Lx[p] * x[Li[p]]
+        x[j] = s
+        out[P[j]] = s
+
+
+@_jit
+def unheld_members(slack, moving, detached, peel_of, t0, t1, fpos, held,
+                   out):  # pragma: no cover - compiled
+    """:func:`skfem_peel.globalization.unheld_slack`'s scan in two passes:
+    ``held`` (zeros on entry) gets the number of stiff members at each node
+    (taut, and for a peeling member also not moving nor detached), ``out``
+    the ordinary slack members with a free end that no stiff member holds;
+    returns how many."""
+    for e in range(t0.size):
+        k = peel_of[e]
+        if not slack[e] and (k < 0 or not (moving[k] or detached[k])):
+            held[t0[e]] += 1
+            held[t1[e]] += 1
+    c = 0
+    for e in range(t0.size):
+        if slack[e] and peel_of[e] < 0:
+            a, b = t0[e], t1[e]
+            if (held[a] == 0 and fpos[a] >= 0) or (held[b] == 0 and fpos[b] >= 0):
+                out[c] = e
+                c += 1
+    return c

@@ -21,6 +21,8 @@ CSC order that QDLDL factors.  Entries that touch prescribed DOFs or peel
 fronts are dropped when the pattern is built (static condensation of the
 known DOFs).
 """
+import weakref
+
 import numpy as np
 from scipy.sparse import coo_matrix, csc_matrix, csr_matrix, diags
 
@@ -323,6 +325,10 @@ class Tangent:
         self._full = self._upper = None
         self._asym = None            # (free-node rows, (k, 9) antisymmetric blocks)
         self._diag = None            # the diagonal, once a product needs it
+        # (weak reference to the tangent this one differs from only in the
+        # columns of some DOFs, those DOFs): what a factorization of that one
+        # can be updated from in part (:class:`skfem_peel.ldl.LDL`)
+        self.changed_from = None
 
     def _gather(self, src, lower):
         p = self.pattern
@@ -457,11 +463,15 @@ class Tangent:
         inner = (np.nonzero(p.internal[pos] == members)[0] if p.internal.size
                  else np.zeros(0, np.int64))
         off = 9 * p.nfn + 9 * pos[inner, None] + q              # (k, 9) off-diagonal sources
+        dofs = p.node_dofs[:, np.concatenate((fa[fa >= 0], fb[fb >= 0]))].ravel()
+        changed = (weakref.ref(self), np.unique(dofs[dofs >= 0]))
         if self.src is None:                   # the triangle: add its entries
             assert p.lower_slot is not None, \
                 "member blocks need the sources or the triangle's slots"
             new = self._derived(None)
-            new._upper = U = self._upper.copy()
+            new.changed_from = changed
+            U = self._upper                    # (the pattern's index arrays shared)
+            new._upper = U = csc_matrix((U.data.copy(), U.indices, U.indptr), shape=U.shape)
             for f in (fa, fb):
                 ok = np.nonzero(f >= 0)[0]
                 slots = p.lower_slot[9 * f[ok, None] + q]
@@ -476,7 +486,9 @@ class Tangent:
             ok = np.nonzero(f >= 0)[0]
             np.add.at(src, 9 * f[ok, None] + q, dk[ok])
         np.add.at(src, off, -dk[inner])
-        return self._derived(src)
+        new = self._derived(src)
+        new.changed_from = changed
+        return new
 
     def __matmul__(self, v):
         if self._full is None and np.ndim(v) == 1:

@@ -169,6 +169,16 @@ def peel_into(x, starts, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, pattern, rate, d
                          c(pattern.lower_slot, pattern.lower_slot.dtype), rate, data)
 
 
+def unheld_members(slack, moving, detached, peel_of, t0, t1, fpos, nnodes):
+    """The scan of :func:`skfem_peel.globalization.unheld_slack`, compiled:
+    ``(members, held)``, the ordinary slack members with a free end that no
+    stiff member holds and the number of stiff members at every node."""
+    held = np.zeros(nnodes, dtype=np.int32)
+    out = np.empty(t0.size, dtype=np.int64)
+    c = _kernels().unheld_members(slack, moving, detached, peel_of, t0, t1, fpos, held, out)
+    return out[:c].copy(), held
+
+
 def node_sums(fp, blocks, nfn):
     """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
     skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""

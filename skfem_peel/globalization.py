@@ -43,6 +43,8 @@ from typing import NamedTuple, Optional
 
 import numpy as np
 
+from . import fast
+
 from .errors import SolveError
 from .iterate import Iterate, Settings, Stats, iterate
 from .problem import Problem, State
@@ -273,19 +275,29 @@ def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
     p = problem.pattern
     if not problem.slack or p is None or not ev.slack.any():
         return none
-    stiff = ~ev.slack
-    stiff[problem.peel_run] &= ~(ev.moving | ev.detached)     # (detached: carry nothing)
-    nn = m.nnodes
-    held = np.bincount(m.t[0], stiff, minlength=nn) + np.bincount(m.t[1], stiff, minlength=nn)
-    unheld = (held == 0) & (p.fpos >= 0)
-    if not unheld.any():
-        return none
-    t0, t1 = m.t
-    e = np.nonzero(ev.slack & (problem.peel_of < 0) & (unheld[t0] | unheld[t1]))[0]
-    if e.size == 0:
-        return none
+    t0, t1 = problem.t0, problem.t1
+    if fast.enabled(m.nelems):                 # the same scan, one compiled pass
+        e, held = fast.unheld_members(ev.slack, ev.moving, ev.detached, problem.peel_of,
+                                      t0, t1, p.fpos, m.nnodes)
+        if e.size == 0:
+            return none
+        a, b = t0[e], t1[e]
+        ends = np.concatenate((a, b))
+        unheld = np.zeros(m.nnodes, bool)
+        unheld[ends] = (held[ends] == 0) & (p.fpos[ends] >= 0)
+    else:
+        stiff = ~ev.slack
+        stiff[problem.peel_run] &= ~(ev.moving | ev.detached)     # (detached: carry nothing)
+        nn = m.nnodes
+        held = np.bincount(t0, stiff, minlength=nn) + np.bincount(t1, stiff, minlength=nn)
+        unheld = (held == 0) & (p.fpos >= 0)
+        if not unheld.any():
+            return none
+        e = np.nonzero(ev.slack & (problem.peel_of < 0) & (unheld[t0] | unheld[t1]))[0]
+        if e.size == 0:
+            return none
+        a, b = t0[e], t1[e]
     # each unheld end moves along -r: does the member lengthen?
-    a, b = t0[e], t1[e]
     d = np.take(it.x, b, axis=1) - np.take(it.x, a, axis=1)
     s = np.einsum('ij,ij->j', d, -p.end_values(it.r, b, unheld[b]))
     s -= np.einsum('ij,ij->j', d, -p.end_values(it.r, a, unheld[a]))

@@ -17,12 +17,24 @@ Backends (``solve(..., linear_solver=...)``):
   true system; an inaccurate answer falls back to SuperLU too.
 * ``"auto"`` (default) — QDLDL when it is installed, else SuperLU.
 """
+import weakref
+from typing import Any
+
 import numpy as np
 from scipy.sparse import triu
 from scipy.sparse.linalg import splu
 
+from . import fast
 from .assembly import Tangent
 from .errors import SolveError
+from .ldl import LDL
+
+#: Whether the compiled LDL^T (:class:`skfem_peel.ldl.LDL`: QDLDL's ordering
+#: and symbolic factorization, the numeric factorizations compiled) serves
+#: the ``"qdldl"`` back end where the compiled kernels do: a tangent that
+#: differs from the last one factored only at a few members (a taut
+#: remodel) is then refactored in part.
+COMPILED_LDL = True
 
 
 #: GMRES on the paper's non-symmetric tangent, preconditioned by the LDL^T
@@ -50,7 +62,7 @@ def _have_qdldl():
 class LinearSolver:
     """Factorize-and-solve with a fixed sparsity pattern (one per solve)."""
 
-    def __init__(self, backend="auto"):
+    def __init__(self, backend="auto", members: int = 0):
         if backend not in ("auto", "superlu", "qdldl"):
             raise ValueError(f"unknown linear solver {backend!r}; choose 'auto', "
                              "'superlu' or 'qdldl'")
@@ -59,7 +71,11 @@ class LinearSolver:
                              "(pip install qdldl, or the 'fast' extra)")
         self.backend = "qdldl" if backend == "auto" and _have_qdldl() else (
             "superlu" if backend == "auto" else backend)
-        self._qd = self._key = None
+        self._qd: Any = None        # the factorization (LDL or qdldl.Solver)
+        self._key: Any = None
+        self.members = members      # the model's size: whether the compiled kernels serve
+        self._factored = None       # weak reference to the tangent last factored
+        self.partial = 0            # factorizations of QDLDL's pattern redone in part
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
         self.factorizations = 0     # numeric factorizations (QDLDL and SuperLU)
@@ -150,22 +166,30 @@ class LinearSolver:
         # (qdldl's update() does not check it)
         key = T.pattern if isinstance(T, Tangent) else (U.shape, U.indptr.tobytes(),
                                                         U.indices.tobytes())
+        last, self._factored = self._factored, None
         try:
             if self._qd is None or key is not self._key and key != self._key:
-                self._qd = qdldl.Solver(U, upper=True)
+                own = COMPILED_LDL and fast.enabled(max(self.members, U.shape[0]))
+                self._qd = LDL(U) if own else qdldl.Solver(U, upper=True)
                 self._key = key
+            elif isinstance(self._qd, LDL):
+                base = getattr(T, "changed_from", None)
+                part = base is not None and last is not None and base[0]() is last()
+                self._qd.update(U, changed=base[1] if part else None)
+                self.partial += int(self._qd.rows_last < self._qd.n)
             else:
                 self._qd.update(U, upper=True)
         except Exception:               # structurally singular, a zero pivot, ...
             self._qd = None
             return False
+        self._factored = weakref.ref(T)
         return self._positive_pivots() if pivots else True
 
     def _positive_pivots(self) -> bool:
         """Whether every pivot of the last QDLDL factorization is positive
         (``factors()`` copies all of L to give them)."""
         try:
-            D = self._qd.factors()[1]
+            D = self._qd.pivots() if isinstance(self._qd, LDL) else self._qd.factors()[1]
         except Exception:
             self._qd = None
             return False

@@ -192,7 +192,7 @@ class Problem:
         self.free_nodes = np.unique(self.free_node)           # (the int32 of free_node)
         self.presc_comp, self.presc_node = _dof_comp_node(m.dof, m.presc_dofs)
         self.presc_nodes = np.unique(self.presc_node)         # nodes with a prescribed DOF
-        self.linear = LinearSolver(linear_solver)
+        self.linear = LinearSolver(linear_solver, m.nelems)
         # (QDLDL needs only the lower triangle's indices; SuperLU the full CSR's)
         self.pattern = (Pattern(m.t, m.dof, self.free, m.dof.size,
                                 full=self.linear.backend == "superlu")
@@ -395,6 +395,15 @@ class Problem:
         :meth:`tangent`: the line search is over)."""
         self._last = None
 
+    def l_star(self, ev: Evaluation, members: np.ndarray) -> np.ndarray:
+        """``l* = l0 + l_p`` (eq. 11) of ``members`` only (a lean state's
+        ``ms.l_star`` computes every member's)."""
+        members = np.asarray(members)
+        l_star = self.model.l0[members].astype(float)
+        k = self.peel_of[members]
+        l_star[k >= 0] += ev.l_p[k[k >= 0]]
+        return l_star
+
     def _with_taut(self, ev: Evaluation, K: Tangent, members: np.ndarray) -> Tangent:
         """``K`` with the slack ``members`` modelled as taut, as
         :meth:`_assemble` would make it: their blocks (eqs. 23-25) with axial
@@ -404,9 +413,7 @@ class Problem:
             return K
         ms = ev.ms
         n, l = ms.unit(members), ms.l[members]
-        l_star = self.model.l0[members].astype(float)           # eq. 11, these members only
-        k = self.peel_of[members]
-        l_star[k >= 0] += ev.l_p[k[k >= 0]]
+        l_star = self.l_star(ev, members)
         old = member_blocks(n, l, ms.N[members], ms.dN_dl[members], self.N_floor)
         new = member_blocks(n, l, self.anticipated_force(ev, members),
                             self.EA[members] / l_star, self.N_floor)
@@ -416,7 +423,8 @@ class Problem:
         m = self.model
         ms = ev.ms
         if len(taut):
-            ms = ms.taut(taut, self.EA, self.anticipated_force(ev, taut))
+            ms = ms.taut(taut, self.EA[taut] / self.l_star(ev, taut),
+                         self.anticipated_force(ev, taut))
         corr, nodes = None, None
         self._rate = None                 # (a tangent without moving fronts has none)
         idx = np.nonzero(ev.moving)[0]
@@ -486,7 +494,7 @@ class Problem:
         D.reshape(-1)[self.free_flat] = du
         k = ms.dN_dl.copy()
         if taut is not None and len(taut):
-            k[taut] = self.EA[taut] / ms.l_star[taut]
+            k[taut] = self.EA[taut] / self.l_star(ev, taut)
         k[m.peel_elem[ev.moving]] = 0.0       # (the return map takes their stiffness)
         if fast.enabled(m.nelems) and self.pattern is not None:   # one compiled pass
             return self.pattern.at_free_dofs(fast.second_order_forces(ms, D, k, self.pattern))
@@ -516,7 +524,7 @@ class Problem:
         as a taut spring that must first close its gap."""
         ms = ev.ms
         members = np.asarray(members)
-        l_star = ms.l_star[members]
+        l_star = self.l_star(ev, members)
         F = self.EA[members] / l_star * (ms.l[members] - l_star)
         return self.member_forces(members, F * ms.unit(members))
 

@@ -147,11 +147,11 @@ class MemberState:
         W[self.slack] = 0.0
         return W
 
-    def taut(self, members, EA: np.ndarray, N: np.ndarray) -> "MemberState":
+    def taut(self, members, k: np.ndarray, N: np.ndarray) -> "MemberState":
         """This state with the slack ``members`` modelled as taut: axial
-        stiffness ``EA / l*`` and the force ``N`` they are to carry."""
+        stiffness ``k`` (``EA / l*``) and the force ``N`` they are to carry."""
         dN_dl, NN = self.dN_dl.copy(), self.N.copy()
-        dN_dl[members] = EA[members] / self.l_star[members]
+        dN_dl[members] = k
         NN[members] = N
         return replace(self, dN_dl=frozen(dN_dl), N=frozen(NN))
 

@@ -556,3 +556,25 @@ def test_peel_blocks_into_the_triangle_match_numpy(formulation, kernel):
     np.testing.assert_allclose(K.full.toarray(), want, rtol=0, atol=1e-13 * np.abs(want).max())
     np.testing.assert_allclose(pb._rate[2], rate_want, rtol=1e-12, atol=1e-14)
     assert (np.abs(want - want.T).max() > 1e-10) == (formulation == "paper")
+
+
+def test_unheld_slack_scan_matches_numpy(kernel):
+    """The compiled scan of ``unheld_slack`` (stiff members per node, slack
+    members with an unheld free end) finds the NumPy scan's members."""
+    from skfem_peel.globalization import unheld_slack
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.problem import Problem, State
+
+    rng = np.random.default_rng(8)
+    m = sp.build.hierarchy(4, branching=3, J=0.003)[0].compile()
+    found = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        pb = Problem(m, "consistent", "slack")
+        st = State(0.0, m.X.copy(), np.zeros(m.npeel), rng.random(m.npeel) < 0.1,
+                   np.zeros(m.nelems, bool))
+        x = m.X + np.random.default_rng(1).normal(scale=0.4, size=m.X.shape) + [[0], [0], [0.3]]
+        it = iterate(pb, st, x, Stats())
+        found[name] = unheld_slack(pb, it)
+    assert found["numpy"].size >= 3
+    np.testing.assert_array_equal(found["numba"], found["numpy"])

@@ -59,7 +59,7 @@ def test_member_state_is_read_only():
     assert ms.N[0] == 0.0 and ms.N[1] == pytest.approx(2.0 * np.log(2.0) / 2.0)
     with pytest.raises(ValueError):
         ms.N[0] = 1.0
-    taut = ms.taut([0], np.array([2.0, 2.0]), np.array([0.3]))
+    taut = ms.taut([0], np.array([2.0 / 1.0]), np.array([0.3]))          # k = EA / l*
     assert taut.N[0] == 0.3 and taut.dN_dl[0] == pytest.approx(2.0 / 1.0)
     assert ms.N[0] == 0.0                      # the original state is unchanged
 

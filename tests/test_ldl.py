@@ -1,0 +1,120 @@
+"""The compiled LDL^T (skfem_peel.ldl): QDLDL's ordering, the numeric
+factorization compiled, a tangent changed at a few members refactored in part."""
+import numpy as np
+import pytest
+import scipy.sparse as sps
+from scipy.sparse.linalg import spsolve
+
+import skfem_peel as sp
+from skfem_peel import fast
+
+pytest.importorskip("qdldl")
+pytestmark = pytest.mark.skipif(not fast.available(), reason="needs numba (the fast extra)")
+
+
+@pytest.fixture
+def tangent(monkeypatch):
+    """A hierarchy's tangent at a perturbed configuration with fronts moving
+    and members slack (compiled kernels), its problem and evaluation."""
+    from skfem_peel.problem import Problem
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
+    m = sp.build.hierarchy(4, branching=3, J=0.003)[0].compile()
+    pb = Problem(m, "consistent", "slack")
+    rng = np.random.default_rng(2)
+    x = m.X + rng.normal(scale=0.3, size=m.X.shape) + [[0], [0], [0.5]]
+    ev = pb.evaluate(x, np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    return pb, x, ev, pb.tangent(x, ev)
+
+
+def _full(U):
+    return (U + U.T - sps.diags(U.diagonal())).tocsc()
+
+
+def test_factor_and_solve_match_a_direct_solve(tangent):
+    from skfem_peel.ldl import LDL
+    pb, x, ev, K = tangent
+    U = K.upper
+    f = LDL(U)                                   # QDLDL's first factorization
+    b = np.random.default_rng(0).normal(size=U.shape[0])
+    want = spsolve(_full(U), b)
+    np.testing.assert_allclose(f.solve(b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+    D0, L0 = f.D.copy(), f.Lx.copy()
+    U2 = U.copy()
+    U2.data = U.data * (1.0 + 0.01 * np.random.default_rng(1).random(U.nnz))
+    f.update(U2)                                 # the compiled factorization, every row
+    assert f.rows_last == f.n
+    want2 = spsolve(_full(U2), b)
+    np.testing.assert_allclose(f.solve(b), want2, rtol=1e-8, atol=1e-10 * np.abs(want2).max())
+    f.update(U)                                  # back: QDLDL's factors to round-off
+    np.testing.assert_allclose(f.D, D0, rtol=0, atol=1e-12 * np.abs(D0).max())
+    np.testing.assert_allclose(f.Lx, L0, rtol=0, atol=1e-8 * np.abs(L0).max())
+    assert np.all(f.pivots() > 0)
+
+
+def test_partial_refactorization_is_the_full_one(tangent):
+    """A change at a few members recomputes the rows of their DOFs and of
+    their ancestors in the elimination tree only, and gives the factors of
+    a factorization of every row."""
+    from skfem_peel.ldl import LDL
+    pb, x, ev, K = tangent
+    m = pb.model
+    rng = np.random.default_rng(4)
+    members = rng.choice(m.nelems, size=6, replace=False)
+    dk = rng.normal(size=(6, 3, 3))
+    dk = np.einsum("kij,klj->kil", dk, dk).reshape(6, 9)          # symmetric, PSD
+    K2 = K.with_member_blocks(members, dk)
+    base, dofs = K2.changed_from
+    assert base() is K and dofs.size
+    f = LDL(K.upper)
+    f.update(K2.upper, changed=dofs)
+    assert dofs.size <= f.rows_last < f.n // 4                    # only a few rows
+    part = (f.Lx.copy(), f.D.copy())
+    f.update(K2.upper)
+    assert f.rows_last == f.n
+    np.testing.assert_allclose(part[1], f.D, rtol=0, atol=1e-12 * np.abs(f.D).max())
+    np.testing.assert_allclose(part[0], f.Lx, rtol=0, atol=1e-9 * np.abs(f.Lx).max())
+    b = rng.normal(size=f.n)
+    want = spsolve(_full(K2.upper), b)
+    f.update(K.upper)
+    f.update(K2.upper, changed=dofs)
+    np.testing.assert_allclose(f.solve(b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+    # a change reaching most rows is refactored whole
+    f.update(K2.upper, changed=np.arange(f.n))
+    assert f.rows_last == f.n
+
+
+def test_zero_pivot_raises():
+    from skfem_peel.ldl import LDL
+    A = sps.csc_matrix(np.array([[4.0, 1.0, 0.0], [1.0, 2.0, 1.0], [0.0, 1.0, 3.0]]))
+    U = sps.triu(A).tocsc()
+    f = LDL(U)
+    Z = U.copy()
+    Z.data[:] = 0.0
+    with pytest.raises(ValueError, match="pivot"):
+        f.update(Z)
+
+
+def test_linear_solver_refactors_a_remodel_in_part(tangent):
+    """LinearSolver: a tangent changed at a few members from the one it
+    factored last is refactored in part, with the answer of SuperLU; from
+    any other (a shifted one) in full."""
+    from skfem_peel.linsolve import LinearSolver
+    pb, x, ev, K = tangent
+    slack = np.nonzero(ev.ms.slack)[0][:4]
+    assert slack.size == 4
+    lin = pb.linear
+    assert lin.backend == "qdldl"
+    rhs = np.random.default_rng(3).normal(size=K.shape[0])
+    du, pd = lin.solve_spd(K, rhs)
+    assert pd and lin.partial == 0
+    K2 = pb.tangent(x, ev, slack)                # the remodel: an update of K
+    assert K2.changed_from[0]() is K
+    du2, pd2 = lin.solve_spd(K2, rhs)
+    assert lin.partial == 1 and lin._qd.rows_last < lin._qd.n // 4
+    want = LinearSolver("superlu").solve(K2, rhs)
+    np.testing.assert_allclose(du2, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
+    S = K.shifted(1e-3 * pb.D)
+    lin.solve_spd(S, rhs)
+    K3 = K2.with_member_blocks(slack[:1], np.eye(3).reshape(1, 9))
+    lin.solve_spd(K3, rhs)                       # its base K2 is not the last factored
+    assert lin.partial == 1 and lin._qd.rows_last == lin._qd.n
