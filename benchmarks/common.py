@@ -283,17 +283,31 @@ class Instrument:
 
         qdldl.Solver = Timed
         self._undo.append((qdldl, "Solver", orig))
+        # the compiled LDL^T (skfem_peel.ldl): its construction (QDLDL's
+        # ordering, symbolic analysis and first numeric factorization nested
+        # in it), its numeric factorizations of every row and its partial ones
+        from skfem_peel import ldl
+        self._wrap(ldl.LDL, "__init__", "ldl.construct")
+        self._wrap(ldl.LDL, "_factor_all", "ldl.factor")
+        self._wrap(ldl.LDL, "_refactor", "ldl.refactor")
 
     def analysis(self):
         """One-time cost of the linear solver: QDLDL's ordering and symbolic
         analysis, estimated as its constructions' time less one numeric update
         (the mean of the run's) each; 0 with SuperLU (which has no separate
         analysis: its every factorization orders anew)."""
-        n_c, n_u = self.calls.get("qdldl.construct", 0), self.calls.get("qdldl.update", 0)
+        own = self.calls.get("ldl.construct", 0) > 0     # (QDLDL's nested in it)
+        c, u = ("ldl.construct", "ldl.factor") if own else ("qdldl.construct", "qdldl.update")
+        n_c, n_u = self.calls.get(c, 0), self.calls.get(u, 0)
         if not n_c:
             return 0.0
-        upd = self.t["qdldl.update"] / n_u if n_u else 0.0
-        return max(self.t["qdldl.construct"] - n_c * upd, 0.0)
+        upd = self.t[u] / n_u if n_u else 0.0
+        return max(self.t[c] - n_c * upd, 0.0)
+
+    def factor_time(self) -> float:
+        """Seconds of the numeric factorizations and constructions inside the
+        linear solves (QDLDL's, or the compiled LDL^T's with QDLDL's nested)."""
+        return factor_time(self.t)
 
     def __exit__(self, *exc):
         for owner, name, orig in reversed(self._undo):
@@ -317,6 +331,14 @@ class Instrument:
         rmap = g("return_map", 0.0)
         return dict(kernel=kernel, assembly=assembly, linear=linear, return_map=rmap,
                     other=max(total - kernel - assembly - linear - rmap, 0.0))
+
+
+def factor_time(t) -> float:
+    """:meth:`Instrument.factor_time` of the times ``t`` a run recorded."""
+    g = t.get
+    if g("ldl.construct", 0.0) > 0.0:
+        return g("ldl.construct", 0.0) + g("ldl.factor", 0.0) + g("ldl.refactor", 0.0)
+    return g("qdldl.construct", 0.0) + g("qdldl.update", 0.0)
 
 
 @contextmanager

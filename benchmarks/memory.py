@@ -141,27 +141,40 @@ def parts(scene, model, res, rss):
     K = pb.tangent(it.x, it.ev)
     U = K.upper
     tangent = _mb(K.src, U)
+    try:
+        from skfem_peel.ldl import LDL          # (the compiled LDL^T, when it serves)
+    except ImportError:
+        LDL = None
+    du, _ = pb.linear.solve_spd(K, -it.r)
+    qd = pb.linear._qd
+    own = LDL is not None and isinstance(qd, LDL)
     r0 = rss()["current"]
-    solver = qdldl.Solver(U, upper=True)
+    solver = LDL(U) if own else qdldl.Solver(U, upper=True)
     qdldl_rss = rss()["current"] - r0
     del solver
-    du, _ = pb.linear.solve_spd(K, -it.r)
-    L, D, P = pb.linear._qd.factors()          # (D and its inverse are held)
+    if own:                                     # its arrays: factor, pattern, work
+        factor_mb = sum(a.nbytes for a in vars(qd).values()
+                        if isinstance(a, np.ndarray)) / 2**20
+        factor_nnz = int(qd.Lx.size)
+    else:
+        L, D, P = qd.factors()                  # (D and its inverse are held)
+        factor_mb = (L.data.nbytes + L.indices.nbytes + L.indptr.nbytes + 2 * D.nbytes
+                     + P.nbytes) / 2**20
+        factor_nnz = int(L.nnz)
     ev = it.ev
     g = getattr(ev, "g", None)
     return dict(
         scene=_mb(scene), model=_mb(model, skip=(scene,)),
         pattern=_mb(pb.pattern, skip=(model,)),
         problem_rest=_mb(pb, skip=(model, pb.pattern)),
-        factor=(L.data.nbytes + L.indices.nbytes + L.indptr.nbytes + 2 * D.nbytes
-                + P.nbytes) / 2**20,
+        factor=factor_mb,
         qdldl_rss=qdldl_rss,
         evaluation=_mb(ev.ms, ev.R if g is None else g, ev.l_p, ev.active, ev.moving,
                        skip=(model, scene, pb, it.x)),
         iterate=_mb(it, skip=(model, scene, pb)),
         tangent=tangent,
         history=_mb(*[getattr(res, k) for k in res._ROWS]),
-        factor_nnz=int(L.nnz))
+        factor_nnz=factor_nnz)
 
 
 if __name__ == "__main__":

@@ -149,9 +149,12 @@ def section(res):
         names = [("scene", "scene (the user's strips: columns per strip)"),
                  ("model", "model (without what it shares with the scene)"),
                  ("pattern", "sparsity pattern"), ("problem_rest", "rest of the problem"),
-                 ("qdldl_rss", "QDLDL's solver object (resident set it adds)"),
-                 ("factor", "QDLDL's factor (the copy `factors()` returns: made "
-                            "now only where the pivots are checked, `solve_spd`)"),
+                 ("qdldl_rss", "the factorization object (resident set it adds): "
+                               "the compiled LDL^T (`skfem_peel.ldl`: factor, permuted "
+                               "pattern, work arrays) where it serves, else QDLDL's"),
+                 ("factor", "the factor: the compiled LDL^T's arrays, else QDLDL's "
+                            "(the copy `factors()` returns, made only where the pivots "
+                            "are checked)"),
                  ("evaluation", "one evaluation"), ("iterate", "one Newton iterate "
                                                               "(positions + evaluation)"),
                  ("tangent", "one tangent (the triangle QDLDL factors, and the "

@@ -187,21 +187,22 @@ def windows(sc, path):
 
 
 #: the operations of an iteration, by the instrumented calls that time them
-OPS = (("evaluation", "Problem.evaluate"), ("tangent", "Problem.assemble"),
-       ("taut update", "Problem.taut_update"), ("factorization", "qdldl.update"),
-       ("solve", "linear_solve"))
+OPS = (("evaluation", ("Problem.evaluate",)), ("tangent", ("Problem.assemble",)),
+       ("taut update", ("Problem.taut_update",)),
+       ("factorization", ("qdldl.update", "ldl.factor")),
+       ("partial refactorization", ("ldl.refactor",)), ("solve", ("linear_solve",)))
 
 
 def _op_costs(m):
     """Seconds per call of each operation of :data:`OPS` (``solve``: the
     linear solves without the factorizations they start, the first one with
     its symbolic analysis included) and calls per Newton iteration."""
+    from common import factor_time
     t, c, its = m["times"], m["calls"], max(m["iterations"], 1)
     out = {}
-    for op, key in OPS:
-        n = c.get(key, 0)
-        sec = t.get(key, 0.0) - (t.get("qdldl.update", 0.0) + t.get("qdldl.construct", 0.0)
-                                 if op == "solve" else 0.0)
+    for op, keys in OPS:
+        n = sum(c.get(k, 0) for k in keys)
+        sec = sum(t.get(k, 0.0) for k in keys) - (factor_time(t) if op == "solve" else 0.0)
         out[op] = (sec / n if n else None, n / its)
     return out
 

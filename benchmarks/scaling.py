@@ -91,7 +91,15 @@ def _touch_kernels(sc):
     pc = Problem(m, "consistent", "slack")
     itc = iterate(pc, st, x.copy(), Stats())
     assert itc.ev.moving.any()
-    pc.tangent(itc.x, itc.ev)
+    K = pc.tangent(itc.x, itc.ev)
+    # the unheld junctions' scan, with the arrays the solver passes
+    from skfem_peel import fast
+    fast.unheld_members(itc.ev.slack, itc.ev.moving, itc.ev.detached, pc.peel_of, pc.t0,
+                        pc.t1, pc.pattern.fpos, m.nnodes)
+    # a factorization refactored in part (a taut remodel)
+    lin = pc.linear
+    lin.solve_spd(K, np.ones(pc.free.size))
+    lin.solve_spd(K.with_member_blocks(np.arange(2), np.ones((2, 9))), np.ones(pc.free.size))
     # the eq. 26 blocks of the local relaxation (gathered, C-ordered front arrays)
     from skfem_peel.truss import peel_tangent_correction
     mv = np.nonzero(it.ev.moving)[0]
