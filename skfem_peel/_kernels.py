@@ -541,6 +541,30 @@ def _ldl_reach(k, mark, Ap, Ai, Asrc, data, parent, y, flag, stack,
     return top, dk
 
 
+@_inline
+def _ldl_entry(j, pos, Lp, Li, Lx, Dinv, y):  # pragma: no cover - compiled
+    """``L[k, j]`` into ``Lx[pos]`` from ``y[j]`` (consumed), after the
+    entries of column ``j`` above ``pos`` (rows below ``k``) update ``y``;
+    returns what it takes from ``D_k``."""
+    yj = y[j]
+    y[j] = 0.0
+    for p in range(Lp[j], pos):
+        y[Li[p]] -= Lx[p] * yj
+    lkj = yj * Dinv[j]
+    Lx[pos] = lkj
+    return yj * lkj
+
+
+@_inline
+def _ldl_pivot(k, dk, D, Dinv):  # pragma: no cover - compiled
+    """``D_k = dk`` and its inverse; False for a zero or non-finite pivot."""
+    D[k] = dk
+    if dk == 0.0 or not np.isfinite(dk):
+        return False
+    Dinv[k] = 1.0 / dk
+    return True
+
+
 @_jit
 def ldl_factor(mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y, flag, stack,
                work, nxt):  # pragma: no cover - compiled
@@ -557,19 +581,11 @@ def ldl_factor(mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y, flag, 
         top, dk = _ldl_reach(k, mark0 + k, Ap, Ai, Asrc, data, parent, y, flag, stack, work)
         for t in range(top, stack.size):
             j = stack[t]
-            yj = y[j]
-            y[j] = 0.0
             pos = nxt[j]
             nxt[j] = pos + _ONE
-            for p in range(Lp[j], pos):
-                y[Li[p]] -= Lx[p] * yj
-            lkj = yj * Dinv[j]
-            dk -= yj * lkj
-            Lx[pos] = lkj
-        D[k] = dk
-        if dk == 0.0 or not np.isfinite(dk):   # (y is clean: its entries were consumed)
+            dk -= _ldl_entry(j, pos, Lp, Li, Lx, Dinv, y)
+        if not _ldl_pivot(k, dk, D, Dinv):     # (y is clean: its entries were consumed)
             return k
-        Dinv[k] = 1.0 / dk
     return -1
 
 
@@ -586,8 +602,6 @@ def ldl_refactor(rows, mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y
         top, dk = _ldl_reach(k, mark0 + r, Ap, Ai, Asrc, data, parent, y, flag, stack, work)
         for t in range(top, stack.size):
             j = stack[t]
-            yj = y[j]
-            y[j] = 0.0
             lo, hi = Lp[j], Lp[j + 1]       # (k is in column j)
             while lo < hi:
                 mid = (lo + hi) // _TWO
@@ -595,15 +609,9 @@ def ldl_refactor(rows, mark0, Ap, Ai, Asrc, data, Lp, Li, parent, Lx, D, Dinv, y
                     lo = mid + _ONE
                 else:
                     hi = mid
-            for p in range(Lp[j], lo):
-                y[Li[p]] -= Lx[p] * yj
-            lkj = yj * Dinv[j]
-            dk -= yj * lkj
-            Lx[lo] = lkj
-        D[k] = dk
-        if dk == 0.0 or not np.isfinite(dk):
+            dk -= _ldl_entry(j, lo, Lp, Li, Lx, Dinv, y)
+        if not _ldl_pivot(k, dk, D, Dinv):
             return k
-        Dinv[k] = 1.0 / dk
     return -1
 
 

@@ -21,8 +21,6 @@ CSC order that QDLDL factors.  Entries that touch prescribed DOFs or peel
 fronts are dropped when the pattern is built (static condensation of the
 known DOFs).
 """
-import weakref
-
 import numpy as np
 from scipy.sparse import coo_matrix, csc_matrix, csr_matrix, diags
 
@@ -325,10 +323,10 @@ class Tangent:
         self._full = self._upper = None
         self._asym = None            # (free-node rows, (k, 9) antisymmetric blocks)
         self._diag = None            # the diagonal, once a product needs it
-        # (weak reference to the tangent this one differs from only in the
-        # columns of some DOFs, those DOFs): what a factorization of that one
-        # can be updated from in part (:class:`skfem_peel.ldl.LDL`)
-        self.changed_from = None
+        #: The DOFs whose columns changed (:meth:`add_member_blocks`) since
+        #: the tangent was last factored (None: not factored): what that
+        #: factorization can be updated from in part (:class:`skfem_peel.ldl.LDL`).
+        self.pending = None
 
     def _gather(self, src, lower):
         p = self.pattern
@@ -449,11 +447,14 @@ class Tangent:
         np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
         return self._derived(src)
 
-    def with_member_blocks(self, members, dk):
-        """``K`` plus the element matrices ``[[dk, -dk], [-dk, dk]]`` of the
+    def add_member_blocks(self, members, dk) -> "Tangent":
+        """Add the element matrices ``[[dk, -dk], [-dk, dk]]`` of the
         ``members`` (m,) (``dk`` (m, 9), symmetric 3x3 blocks flattened; the
-        entries of prescribed DOFs are dropped): a change of a few members'
-        stiffness without assembling again (the taut remodel of a step)."""
+        entries of prescribed DOFs are dropped) *in place*: a change of a few
+        members' stiffness without assembling again or copying the matrix
+        (the taut remodel of a step).  Returns the tangent.  The DOFs it
+        changes are added to :attr:`pending` when that is set (the tangent
+        has been factored: its factorization can then be updated in part)."""
         p = self.pattern
         members = np.asarray(members)
         dk = np.asarray(dk, dtype=float).reshape(-1, 9)
@@ -463,32 +464,29 @@ class Tangent:
         inner = (np.nonzero(p.internal[pos] == members)[0] if p.internal.size
                  else np.zeros(0, np.int64))
         off = 9 * p.nfn + 9 * pos[inner, None] + q              # (k, 9) off-diagonal sources
-        dofs = p.node_dofs[:, np.concatenate((fa[fa >= 0], fb[fb >= 0]))].ravel()
-        changed = (weakref.ref(self), np.unique(dofs[dofs >= 0]))
         if self.src is None:                   # the triangle: add its entries
             assert p.lower_slot is not None, \
                 "member blocks need the sources or the triangle's slots"
-            new = self._derived(None)
-            new.changed_from = changed
-            U = self._upper                    # (the pattern's index arrays shared)
-            new._upper = U = csc_matrix((U.data.copy(), U.indices, U.indptr), shape=U.shape)
+            data = self._upper.data
             for f in (fa, fb):
                 ok = np.nonzero(f >= 0)[0]
                 slots = p.lower_slot[9 * f[ok, None] + q]
                 keep = slots >= 0
-                np.add.at(U.data, slots[keep], dk[ok][keep])
+                np.add.at(data, slots[keep], dk[ok][keep])
             slots = p.lower_slot[off]
             keep = slots >= 0
-            np.add.at(U.data, slots[keep], -dk[inner][keep])
-            return new
-        src = self.src.copy()
-        for f in (fa, fb):
-            ok = np.nonzero(f >= 0)[0]
-            np.add.at(src, 9 * f[ok, None] + q, dk[ok])
-        np.add.at(src, off, -dk[inner])
-        new = self._derived(src)
-        new.changed_from = changed
-        return new
+            np.add.at(data, slots[keep], -dk[inner][keep])
+        else:
+            for f in (fa, fb):
+                ok = np.nonzero(f >= 0)[0]
+                np.add.at(self.src, 9 * f[ok, None] + q, dk[ok])
+            np.add.at(self.src, off, -dk[inner])
+            self._upper = None                 # (gathered again from the sources)
+        self._full = self._diag = None
+        if self.pending is not None:
+            dofs = p.node_dofs[:, np.concatenate((fa[fa >= 0], fb[fb >= 0]))].ravel()
+            self.pending = np.union1d(self.pending, dofs[dofs >= 0])
+        return self
 
     def __matmul__(self, v):
         if self._full is None and np.ndim(v) == 1:

@@ -2,7 +2,7 @@
 
 A taut remodel (:func:`skfem_peel.globalization.line_search`) solves again
 with the tangent of the same iterate changed at the few members it models
-taut (:meth:`skfem_peel.assembly.Tangent.with_member_blocks`).  In the
+taut (:meth:`skfem_peel.assembly.Tangent.add_member_blocks`).  In the
 up-looking LDL^T factorization row ``k`` of ``L`` (and ``D_k``) depends only
 on column ``k`` of the matrix and on the rows of its descendants in the
 elimination tree, so such a change alters exactly the rows of the changed
@@ -75,6 +75,7 @@ class LDL:
         self.Ap = np.concatenate(([0], np.cumsum(np.bincount(c, minlength=n)))).astype(np.uint64)
         del r, c, order
         self._y = np.zeros(n)
+        self._x = np.empty(n)              # (the solves' work vector)
         self._flag = np.full(n, -1, dtype=np.int64)
         self._mark = 0
         self._stack = np.empty(n, dtype=np.uint64)
@@ -127,7 +128,7 @@ class LDL:
         """``A x = b`` with the last factorization."""
         out = np.empty(self.n)
         fast._kernels().ldl_solve(self.P, self.Lp, self.Li, self.Lx, self.Dinv,
-                                  np.ascontiguousarray(b, dtype=float), np.empty(self.n), out)
+                                  np.ascontiguousarray(b, dtype=float), self._x, out)
         return out
 
     def pivots(self) -> np.ndarray:

@@ -14,7 +14,11 @@ Backends (``solve(..., linear_solver=...)``):
   point or a mechanism, a zero pivot) falls back to SuperLU and is counted.  The paper's formulation
   gives a slightly non-symmetric tangent at moving fronts (eq. 26): QDLDL then
   factors its symmetric part and GMRES, preconditioned with it, solves the
-  true system; an inaccurate answer falls back to SuperLU too.
+  true system; an inaccurate answer falls back to SuperLU too.  Where the
+  compiled kernels serve, QDLDL gives the ordering and the symbolic
+  factorization and :class:`skfem_peel.ldl.LDL` the numeric factorizations
+  and solves, refactoring in part a tangent changed at a few members
+  (:data:`COMPILED_LDL`).
 * ``"auto"`` (default) — QDLDL when it is installed, else SuperLU.
 """
 import weakref
@@ -173,9 +177,10 @@ class LinearSolver:
                 self._qd = LDL(U) if own else qdldl.Solver(U, upper=True)
                 self._key = key
             elif isinstance(self._qd, LDL):
-                base = getattr(T, "changed_from", None)
-                part = base is not None and last is not None and base[0]() is last()
-                self._qd.update(U, changed=base[1] if part else None)
+                # the same tangent, changed since it was factored at a few DOFs
+                pending = getattr(T, "pending", None)
+                part = pending is not None and last is not None and last() is T
+                self._qd.update(U, changed=pending if part else None)
                 self.partial += int(self._qd.rows_last < self._qd.n)
             else:
                 self._qd.update(U, upper=True)
@@ -183,6 +188,8 @@ class LinearSolver:
             self._qd = None
             return False
         self._factored = weakref.ref(T)
+        if isinstance(T, Tangent):
+            T.pending = np.zeros(0, np.int64)       # factored: no change since
         return self._positive_pivots() if pivots else True
 
     def _positive_pivots(self) -> bool:

@@ -376,13 +376,18 @@ class Problem:
         fronts under the paper's criterion).  ``taut`` (member indices) are
         slack members modelled as taut: their axial stiffness ``EA / l*`` and
         the geometric stiffness of the force they are to carry
-        (:meth:`anticipated_force`)."""
+        (:meth:`anticipated_force`).  Called again for the same evaluation
+        and positions with more members taut (the line search's remodel),
+        it changes the last tangent *in place* at those members: what held
+        the last one holds this one (a factorization of it can be updated
+        in part, :attr:`Tangent.pending`)."""
         taut = np.zeros(0, np.int64) if taut is None else np.asarray(taut)
         last = self._last
         if TAUT_UPDATE and last is not None and last[0]() is ev and last[1]() is x \
                 and np.all(np.isin(last[2], taut)):
             # the same iterate with more members taut: only their blocks change
-            # (a taut remodel of a rejected step; eq. 26's blocks and rates stay)
+            # (a taut remodel of a rejected step; eq. 26's blocks and rates stay),
+            # in the last tangent itself
             K = self._with_taut(ev, last[3], np.setdiff1d(taut, last[2]))
             self._last = (last[0], last[1], taut, K)
             return K
@@ -405,7 +410,7 @@ class Problem:
         return l_star
 
     def _with_taut(self, ev: Evaluation, K: Tangent, members: np.ndarray) -> Tangent:
-        """``K`` with the slack ``members`` modelled as taut, as
+        """``K`` (in place) with the slack ``members`` modelled as taut, as
         :meth:`_assemble` would make it: their blocks (eqs. 23-25) with axial
         stiffness ``EA / l*`` and the force they are to carry
         (:meth:`anticipated_force`) in place of their slack ones."""
@@ -417,7 +422,7 @@ class Problem:
         old = member_blocks(n, l, ms.N[members], ms.dN_dl[members], self.N_floor)
         new = member_blocks(n, l, self.anticipated_force(ev, members),
                             self.EA[members] / l_star, self.N_floor)
-        return K.with_member_blocks(members, (new - old).reshape(9, -1).T)
+        return K.add_member_blocks(members, (new - old).reshape(9, -1).T)
 
     def _assemble(self, x: np.ndarray, ev: Evaluation, taut: np.ndarray) -> Tangent:
         m = self.model

@@ -488,11 +488,12 @@ def test_add_free_agrees(kernel):
 @pytest.mark.parametrize("name", ["numpy", "numba"])
 def test_taut_remodel_updates_the_last_tangent(formulation, backend, name, kernel):
     """A remodel of the same iterate with more slack members modelled taut
-    changes only their blocks of the last tangent: the matrix a fresh
-    assembly gives (QDLDL's triangle after the sources are released, the
-    sources of SuperLU's pattern, both kernels, moving fronts), and the
-    update is taken only for the same evaluation and a taut set that keeps
-    the last one's members."""
+    changes only their blocks of the last tangent, in place: the matrix a
+    fresh assembly gives (QDLDL's triangle after the sources are released,
+    the sources of SuperLU's pattern, both kernels, moving fronts), with the
+    DOFs it changed recorded once the tangent has been factored; the update
+    is taken only for the same evaluation and a taut set that keeps the
+    last one's members."""
     from skfem_peel.problem import Problem
 
     rng = np.random.default_rng(11)
@@ -510,16 +511,20 @@ def test_taut_remodel_updates_the_last_tangent(formulation, backend, name, kerne
     assemble = pb._assemble
     pb._assemble = lambda *a: calls.append(1) or assemble(*a)
     K1 = pb.tangent(x, ev, first)
-    K1.upper                                       # (the triangle, as a factorization makes it)
+    before = K1.upper.toarray()                    # (the triangle, as a factorization makes it)
     K1.release_sources() if backend == "qdldl" else None
-    assert (K1.src is None) == (backend == "qdldl")
-    K2 = pb.tangent(x, ev, more)                   # the remodel: an update of K1
-    assert len(calls) == 1
+    assert (K1.src is None) == (backend == "qdldl") and K1.pending is None
+    K1.pending = np.zeros(0, np.int64)             # (as a factorization leaves it)
+    K2 = pb.tangent(x, ev, more)                   # the remodel: K1 updated
+    assert K2 is K1 and len(calls) == 1
+    ends = pb.pattern.fpos[m.t[:, np.setdiff1d(more, first)]]
+    dofs = pb.pattern.node_dofs[:, ends[ends >= 0]].ravel()
+    np.testing.assert_array_equal(K2.pending, np.unique(dofs[dofs >= 0]))
     want = assemble(x, ev, more).full.toarray()
-    assert np.abs(want - K1.full.toarray()).max() > 1e-3 * np.abs(want).max()
+    tri = np.triu(0.5 * (want + want.T))
+    assert np.abs(tri - before).max() > 1e-3 * np.abs(want).max()
+    np.testing.assert_allclose(K2.upper.toarray(), tri, rtol=0, atol=1e-13 * np.abs(want).max())
     np.testing.assert_allclose(K2.full.toarray(), want, rtol=0, atol=1e-13 * np.abs(want).max())
-    np.testing.assert_allclose(K2.upper.toarray(), np.triu(0.5 * (want + want.T)), rtol=0,
-                               atol=1e-13 * np.abs(want).max())
     pb.tangent(x, ev, first)                       # fewer taut members: assembled
     assert len(calls) == 2
     x2 = x.copy()

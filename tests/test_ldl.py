@@ -62,10 +62,11 @@ def test_partial_refactorization_is_the_full_one(tangent):
     members = rng.choice(m.nelems, size=6, replace=False)
     dk = rng.normal(size=(6, 3, 3))
     dk = np.einsum("kij,klj->kil", dk, dk).reshape(6, 9)          # symmetric, PSD
-    K2 = K.with_member_blocks(members, dk)
-    base, dofs = K2.changed_from
-    assert base() is K and dofs.size
     f = LDL(K.upper)
+    K.pending = np.zeros(0, np.int64)            # (factored)
+    K2 = K.add_member_blocks(members, dk)        # in place
+    dofs = K2.pending
+    assert K2 is K and dofs.size
     f.update(K2.upper, changed=dofs)
     assert dofs.size <= f.rows_last < f.n // 4                    # only a few rows
     part = (f.Lx.copy(), f.D.copy())
@@ -75,8 +76,6 @@ def test_partial_refactorization_is_the_full_one(tangent):
     np.testing.assert_allclose(part[0], f.Lx, rtol=0, atol=1e-9 * np.abs(f.Lx).max())
     b = rng.normal(size=f.n)
     want = spsolve(_full(K2.upper), b)
-    f.update(K.upper)
-    f.update(K2.upper, changed=dofs)
     np.testing.assert_allclose(f.solve(b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
     # a change reaching most rows is refactored whole
     f.update(K2.upper, changed=np.arange(f.n))
@@ -107,14 +106,15 @@ def test_linear_solver_refactors_a_remodel_in_part(tangent):
     rhs = np.random.default_rng(3).normal(size=K.shape[0])
     du, pd = lin.solve_spd(K, rhs)
     assert pd and lin.partial == 0
-    K2 = pb.tangent(x, ev, slack)                # the remodel: an update of K
-    assert K2.changed_from[0]() is K
+    K2 = pb.tangent(x, ev, slack)                # the remodel: K updated in place
+    assert K2 is K and K.pending.size
     du2, pd2 = lin.solve_spd(K2, rhs)
     assert lin.partial == 1 and lin._qd.rows_last < lin._qd.n // 4
     want = LinearSolver("superlu").solve(K2, rhs)
     np.testing.assert_allclose(du2, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
+    assert K.pending.size == 0                   # factored: nothing pending
     S = K.shifted(1e-3 * pb.D)
     lin.solve_spd(S, rhs)
-    K3 = K2.with_member_blocks(slack[:1], np.eye(3).reshape(1, 9))
-    lin.solve_spd(K3, rhs)                       # its base K2 is not the last factored
+    K.add_member_blocks(slack[:1], np.eye(3).reshape(1, 9))
+    lin.solve_spd(K, rhs)                        # not the last factored (S was)
     assert lin.partial == 1 and lin._qd.rows_last == lin._qd.n
