@@ -166,7 +166,7 @@ def parts(scene, model, res, rss):
     return dict(
         scene=_mb(scene), model=_mb(model, skip=(scene,)),
         pattern=_mb(pb.pattern, skip=(model,)),
-        problem_rest=_mb(pb, skip=(model, pb.pattern)),
+        problem_rest=_mb(pb, skip=(model, pb.pattern, qd, K)),
         factor=factor_mb,
         qdldl_rss=qdldl_rss,
         evaluation=_mb(ev.ms, ev.R if g is None else g, ev.l_p, ev.active, ev.moving,

@@ -207,6 +207,34 @@ def _op_costs(m):
     return out
 
 
+#: the scaling study of an earlier commit, run in the same session as this
+#: one (``python benchmarks/run.py --only scaling --out DIR`` on a worktree
+#: of it; ``{"commit": ..., "scaling": DIR/results.json's "scaling"}``): the
+#: machine's speed drifts by tens of per cent over hours, so only runs made
+#: side by side compare
+BASELINE = HERE / "scaling_baseline.json"
+
+
+def baseline(sc):
+    """Time per Newton iteration, QDLDL, N >= 10^4, of the stored baseline
+    run (:data:`BASELINE`) beside this run's."""
+    if not BASELINE.exists():
+        return dict(baseline_rows=rows([("–",) * 8]), baseline_commit="–")
+    b = json.loads(BASELINE.read_text())
+    out = []
+    for proto in ("onset", "peeling"):
+        cur = {r["members"]: r for r in ok_runs(sc, "qdldl", proto) if r["members"] >= 1e4}
+        old = {r["members"]: r for r in ok_runs(b["scaling"], "qdldl", proto)
+               if r["members"] >= 1e4}
+        for N in sorted(set(cur) & set(old)):
+            mo, mc = old[N]["median_run"], cur[N]["median_run"]
+            out.append((proto, g(N), mo["iterations"], mc["iterations"],
+                        ns(mo["per_iteration"], N), ns(mc["per_iteration"], N),
+                        f"{mo['per_iteration'] / mc['per_iteration']:.2f}",
+                        f"{(mo['solve'] - mo['analysis']) / (mc['solve'] - mc['analysis']):.2f}"))
+    return dict(baseline_rows=rows(out or [("–",) * 8]), baseline_commit=b.get("commit", "?"))
+
+
 def operations(sc):
     """Cost of one operation (QDLDL runs, N >= 10^4) against N, per window:
     the issue's 'cost of one evaluation, assembly and solve', apart from how
@@ -309,6 +337,7 @@ def scaling(sc):
         peeling_rows=_scaling_rows(sc.get("peeling", [])), malloc_rows=rows(malloc),
         malloc_ratio=", ".join(f"{m[4]} ({m[1]}, N = {m[0]})" for m in malloc) or "–",
         malloc_text=malloc_text,
+        **baseline(sc),
         **operations(sc),
         **windows(sc, path))
 

@@ -22,6 +22,7 @@ copies all of ``L`` to give them).
 from typing import Optional
 
 import numpy as np
+from scipy.sparse import coo_matrix
 
 from . import fast
 
@@ -69,11 +70,15 @@ class LDL:
         a, b = pinv[U.indices], pinv[col]
         r, c = np.minimum(a, b), np.maximum(a, b)
         del a, b, col
-        order = np.lexsort((r, c))
-        self.Ai = np.ascontiguousarray(r[order], dtype=self.Li.dtype)
-        self.Asrc = order.astype(np.uint64)
-        self.Ap = np.concatenate(([0], np.cumsum(np.bincount(c, minlength=n)))).astype(np.uint64)
-        del r, c, order
+        # (SciPy's conversion sorts the entries by column in one counting pass;
+        # each entry's value is its position in U.data, exact in float64)
+        A = coo_matrix((np.arange(U.nnz, dtype=float), (r, c)), shape=(n, n)).tocsc()
+        del r, c
+        A.sort_indices()
+        self.Ai = np.ascontiguousarray(A.indices, dtype=self.Li.dtype)
+        self.Asrc = A.data.astype(np.uint64)
+        self.Ap = A.indptr.astype(np.uint64)
+        del A
         self._y = np.zeros(n)
         self._x = np.empty(n)              # (the solves' work vector)
         self._flag = np.full(n, -1, dtype=np.int64)
