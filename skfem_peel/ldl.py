@@ -15,9 +15,10 @@ the rows.
 and a first numeric factorization from QDLDL (the ``qdldl`` package's
 ``Solver``, AMD ordering), then factors, refactors in part and solves with
 the compiled kernels of :mod:`skfem_peel._kernels` (the ``fast`` extra).  A
-numeric factorization of all rows is the same algorithm as QDLDL's, so its
-cost is QDLDL's; and the pivots ``D`` are at hand (QDLDL's ``factors()``
-copies all of ``L`` to give them).
+numeric factorization of all rows is the same algorithm as QDLDL's; indexed
+with unsigned integers it is as fast or a little faster (benchmarks/CHANGELOG.md),
+and the pivots ``D`` are at hand (QDLDL's ``factors()`` copies all of ``L``
+to give them).
 """
 from typing import Optional
 
