@@ -197,12 +197,11 @@ def _op_costs(m):
     """Seconds per call of each operation of :data:`OPS` (``solve``: the
     linear solves without the factorizations they start, the first one with
     its symbolic analysis included) and calls per Newton iteration."""
-    from common import factor_time
     t, c, its = m["times"], m["calls"], max(m["iterations"], 1)
     out = {}
     for op, keys in OPS:
         n = sum(c.get(k, 0) for k in keys)
-        sec = sum(t.get(k, 0.0) for k in keys) - (factor_time(t) if op == "solve" else 0.0)
+        sec = sum(t.get(k, 0.0) for k in keys) - (common.factor_time(t) if op == "solve" else 0.0)
         out[op] = (sec / n if n else None, n / its)
     return out
 

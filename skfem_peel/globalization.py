@@ -281,8 +281,7 @@ def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
                                       t0, t1, p.fpos, m.nnodes)
         if e.size == 0:
             return none
-        a, b = t0[e], t1[e]
-        ends = np.concatenate((a, b))
+        ends = np.concatenate((t0[e], t1[e]))
         unheld = np.zeros(m.nnodes, bool)
         unheld[ends] = (held[ends] == 0) & (p.fpos[ends] >= 0)
     else:
@@ -296,8 +295,8 @@ def unheld_slack(problem: Problem, it: Iterate) -> np.ndarray:
         e = np.nonzero(ev.slack & (problem.peel_of < 0) & (unheld[t0] | unheld[t1]))[0]
         if e.size == 0:
             return none
-        a, b = t0[e], t1[e]
     # each unheld end moves along -r: does the member lengthen?
+    a, b = t0[e], t1[e]
     d = np.take(it.x, b, axis=1) - np.take(it.x, a, axis=1)
     s = np.einsum('ij,ij->j', d, -p.end_values(it.r, b, unheld[b]))
     s -= np.einsum('ij,ij->j', d, -p.end_values(it.r, a, unheld[a]))
