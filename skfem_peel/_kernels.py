@@ -190,33 +190,55 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
 
 
 @_inline
-def _front_block(x, s, X_e, n_p, k, l0, l_p, EA, Jb, dJb, paper, d, q, dlp,
-                 b):  # pragma: no cover - compiled
-    """Peeling member ``k`` at the junction ``x[:, s]``: ``b[3 i + j] =
-    (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26) and ``dlp = dl_p/dx_s``
-    (``d``, ``q``: work arrays of 3)."""
-    lp = l_p[k]
-    for i in range(3):
-        d[i] = X_e[i, k] + lp * n_p[i, k] - x[i, s]             # eq. 8
-    ln = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-    c = (n_p[0, k] * d[0] + n_p[1, k] * d[1] + n_p[2, k] * d[2]) / ln
-    ls = l0[k] + lp                                         # eq. 11
-    lam = ln / ls
-    ea = EA[k]
+def _front_at(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, lp, ea, jb, djb, paper,
+              d, q, dlp, b):  # pragma: no cover - compiled
+    """A peeling member (``X_e``, ``n_p``, ``l0``, ``EA``, ``J b`` and its
+    slope ``djb``) at peel length ``lp`` with its junction at ``xs``:
+    ``b[3 i + j] = (dr/dl_p)_i (dl_p/dx_s)_j`` (eqs. 23-26) and ``dlp =
+    dl_p/dx_s`` (``d``, ``q``: work arrays of 3).  One logarithm and three
+    divisions (``1 / l``, ``1 / l*``, ``1 / g``), the rest products."""
+    d0 = Xe0 + lp * np0 - xs0                               # eq. 8
+    d1 = Xe1 + lp * np1 - xs1
+    d2 = Xe2 + lp * np2 - xs2
+    ln = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    inv_ln = 1.0 / ln
+    n0, n1, n2 = d0 * inv_ln, d1 * inv_ln, d2 * inv_ln       # n
+    c = np0 * n0 + np1 * n1 + np2 * n2
+    inv_ls = 1.0 / (l0 + lp)                                # eq. 11
+    lam = ln * inv_ls
+    inv_lam = (l0 + lp) * inv_ln
     eps = np.log(lam)
-    N = ea * eps / lam
-    dN_dlam = ea * (1.0 - eps) / (lam * lam)
-    _, f_lam, f_c = _criterion(lam, 1.0 / lam, c, ea, Jb[k], paper)
-    g = f_lam * (c - lam) / ls + f_c * (1.0 - c * c) / ln - dJb[k]
+    N = ea * eps * inv_lam
+    dN_dlam = ea * (1.0 - eps) * inv_lam * inv_lam
+    if paper:                                               # _criterion's partials
+        f_lam = ea * (1.0 + eps) * (1.0 - c * inv_lam)
+        f_c = -ea * (eps + 0.5 * eps * eps)
+    else:
+        f_lam = ea * inv_lam * (1.0 - eps) * (1.0 - c * inv_lam)
+        f_c = -ea * eps * inv_lam
+    a_lam = f_lam * inv_ls
+    a_c = f_c * inv_ln
+    inv_g = 1.0 / (a_lam * (c - lam) + a_c * (1.0 - c * c) - djb)
+    q0, q1, q2 = np0 - c * n0, np1 - c * n1, np2 - c * n2    # (I - n n^T) n_p
+    dlp[0] = (a_lam * n0 + a_c * q0) * inv_g                # eq. 26
+    dlp[1] = (a_lam * n1 + a_c * q1) * inv_g
+    dlp[2] = (a_lam * n2 + a_c * q2) * inv_g
+    r_n = -dN_dlam * (c - lam) * inv_ls
+    r_q = -N * inv_ln
+    d[0], d[1], d[2] = n0, n1, n2
+    q[0], q[1], q[2] = q0, q1, q2
     for i in range(3):
-        d[i] /= ln                                          # n
-        q[i] = n_p[i, k] - c * d[i]                         # (I - n n^T) n_p
-    for j in range(3):
-        dlp[j] = (f_lam / ls * d[j] + f_c / ln * q[j]) / g    # eq. 26
-    for i in range(3):
-        dr = -dN_dlam * (c - lam) / ls * d[i] - N / ln * q[i]
+        dr = r_n * d[i] + r_q * q[i]
         for j in range(3):
             b[3 * i + j] = dr * dlp[j]
+
+
+@_inline
+def _front_block(x, s, X_e, n_p, k, l0, l_p, EA, Jb, dJb, paper, d, q, dlp,
+                 b):  # pragma: no cover - compiled
+    """:func:`_front_at` of peeling member ``k`` at the junction ``x[:, s]``."""
+    _front_at(x[0, s], x[1, s], x[2, s], X_e[0, k], X_e[1, k], X_e[2, k], n_p[0, k],
+              n_p[1, k], n_p[2, k], l0[k], l_p[k], EA[k], Jb[k], dJb[k], paper, d, q, dlp, b)
 
 
 @_jit
@@ -671,3 +693,189 @@ def unheld_members(slack, moving, detached, peel_of, t0, t1, fpos, held,
                 out[c] = e
                 c += 1
     return c
+
+
+# -- the local relaxation (skfem_peel.relax) -------------------------------------------
+
+@_inline
+def _local(s, x, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p, EA_p, Jb, l_p_n,
+           detached, paper, l_p0, warm, rtol, maxiter, N_floor, want, g, H, d, q, dlp,
+           b):  # pragma: no cover - compiled
+    """:meth:`skfem_peel.relax.Relaxation.local_state` of one node ``s`` at
+    its position in ``x``: returns its local energy (its members' stored
+    energies and their fronts' adhesion); ``want`` 1 or 2 also fills the
+    gradient ``g`` (3), 2 also the Hessian ``H`` (9) (eqs. 23-26, the fronts'
+    correction where they move)."""
+    W = 0.0
+    for c in range(3):
+        g[c] = 0.0
+    for c in range(9):
+        H[c] = 0.0
+    for j in range(ptr[s], ptr[s + 1]):
+        e = members[j]
+        a, bn = t0[e], t1[e]
+        p = peel_of[e]
+        lp = 0.0
+        mov = False
+        off = p >= 0 and detached[p]
+        xa0, xa1, xa2 = x[0, a], x[1, a], x[2, a]
+        if p >= 0 and not off:            # the return map at the junction (eqs. 17-22)
+            lp, mov, _ = _return_one(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p],
+                                     n_p[0, p], n_p[1, p], n_p[2, p], l0_p[p], EA_p[p],
+                                     Jb[p], l_p_n[p], paper, True, l_p0[p], warm, rtol,
+                                     maxiter, False)
+            xb0 = X_e[0, p] + lp * n_p[0, p]                      # eq. 1
+            xb1 = X_e[1, p] + lp * n_p[1, p]
+            xb2 = X_e[2, p] + lp * n_p[2, p]
+            W += Jb[p] * lp                                       # adhesion, J uniform
+        else:
+            xb0, xb1, xb2 = x[0, bn], x[1, bn], x[2, bn]
+        d0, d1, d2 = xb0 - xa0, xb1 - xa1, xb2 - xa2
+        ls = l0[e] + lp                                           # eq. 11
+        le, inv_le, _, Ne, dNe, _, eps = _law(d0, d1, d2, ls, EA[e], off)
+        W += 0.5 * EA[e] * ls * eps * eps
+        if want == 0:
+            continue
+        sg = Ne * inv_le if bn == s else -Ne * inv_le
+        g[0] += sg * d0
+        g[1] += sg * d1
+        g[2] += sg * d2
+        if want == 1:
+            continue
+        n0, n1, n2 = d0 * inv_le, d1 * inv_le, d2 * inv_le
+        floor = N_floor * inv_le
+        geo = max(Ne * inv_le, floor)
+        ax = max(dNe, floor) - geo
+        H[0] += ax * n0 * n0 + geo
+        H[1] += ax * n0 * n1
+        H[2] += ax * n0 * n2
+        H[3] += ax * n1 * n0
+        H[4] += ax * n1 * n1 + geo
+        H[5] += ax * n1 * n2
+        H[6] += ax * n2 * n0
+        H[7] += ax * n2 * n1
+        H[8] += ax * n2 * n2 + geo
+        if mov:                           # eq. 26: the front follows the junction
+            _front_at(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p], n_p[0, p],
+                      n_p[1, p], n_p[2, p], l0_p[p], lp, EA_p[p], Jb[p], 0.0, paper,
+                      d, q, dlp, b)
+            for c in range(9):
+                H[c] += b[c]
+    return W
+
+
+@_inline
+def _solve3(H, g, free, s, dv):  # pragma: no cover - compiled
+    """``dv = -H^-1 g`` with the fixed components of node ``s`` (``free``)
+    held (identity rows and columns), by Gaussian elimination with partial
+    pivoting; False where a pivot is zero."""
+    A = np.empty((3, 4))
+    for i in range(3):
+        for j in range(3):
+            A[i, j] = H[3 * i + j] if (free[i, s] and free[j, s]) else (
+                1.0 if i == j else 0.0)
+        A[i, 3] = -g[i]
+    for c in range(3):
+        r = c
+        for i in range(c + 1, 3):
+            if abs(A[i, c]) > abs(A[r, c]):
+                r = i
+        if A[r, c] == 0.0 or not np.isfinite(A[r, c]):
+            return False
+        if r != c:
+            for j in range(4):
+                A[c, j], A[r, j] = A[r, j], A[c, j]
+        for i in range(c + 1, 3):
+            f = A[i, c] / A[c, c]
+            for j in range(c, 4):
+                A[i, j] -= f * A[c, j]
+    for i in range(2, -1, -1):
+        v = A[i, 3]
+        for j in range(i + 1, 3):
+            v -= A[i, j] * dv[j]
+        dv[i] = v / A[i, i]
+    return True
+
+
+@_jit
+def relax_nodes(order, x, free, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p, EA_p,
+                Jb, l_p_n, detached, paper, l_p0, warm, rtol, maxiter, N_floor, iterations,
+                tol, residual, sigma):  # pragma: no cover - compiled
+    """:meth:`skfem_peel.relax.Relaxation.relax` node by node in ``order``
+    (its colour classes one after the other: no two nodes of a class share a
+    member, so this is the NumPy reference's class-by-class iteration), in
+    place in ``x``: up to ``iterations`` Newton steps on each node's local
+    energy (or, with ``residual``, the norm of its local residual) with a
+    backtracking search of 8 halvings and the sufficient decrease ``sigma``.
+    Returns the number of member evaluations."""
+    g = np.empty(3)
+    H = np.empty(9)
+    gt = np.empty(3)
+    Ht = np.empty(9)
+    dv = np.empty(3)
+    d = np.empty(3)
+    q = np.empty(3)
+    dlp = np.empty(3)
+    b = np.empty(9)
+    cost = 0
+    for i in range(order.size):
+        s = order[i]
+        deg = ptr[s + 1] - ptr[s]
+        have = False                      # the local state at x known (a full step's)
+        W0 = 0.0
+        for k in range(iterations):
+            if not have:
+                W0 = _local(s, x, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p,
+                            EA_p, Jb, l_p_n, detached, paper, l_p0, warm, rtol, maxiter,
+                            N_floor, 2, g, H, d, q, dlp, b)
+                cost += deg
+            have = False
+            for c in range(3):
+                if not free[c, s]:
+                    g[c] = 0.0
+            gn = np.sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2])
+            if residual:
+                W0 = gn
+            if not gn > tol:
+                break
+            if not _solve3(H, g, free, s, dv):
+                break
+            slope = -gn if residual else g[0] * dv[0] + g[1] * dv[1] + g[2] * dv[2]
+            if not slope < 0.0:
+                break
+            y0, y1, y2 = x[0, s], x[1, s], x[2, s]
+            full = k + 1 < iterations     # a full trial is the next iteration's state
+            want = 2 if full else (1 if residual else 0)
+            alpha = 1.0
+            ok = False
+            Wt = 0.0
+            for _ls in range(8):
+                x[0, s] = y0 + alpha * dv[0]
+                x[1, s] = y1 + alpha * dv[1]
+                x[2, s] = y2 + alpha * dv[2]
+                Wt = _local(s, x, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p,
+                            EA_p, Jb, l_p_n, detached, paper, l_p0, warm, rtol, maxiter,
+                            N_floor, want, gt, Ht, d, q, dlp, b)
+                cost += deg
+                W1 = Wt
+                if residual:
+                    r2 = 0.0
+                    for c in range(3):
+                        if free[c, s]:
+                            r2 += gt[c] * gt[c]
+                    W1 = np.sqrt(r2)
+                if W1 - W0 <= sigma * alpha * slope:
+                    ok = True
+                    break
+                alpha *= 0.5
+            if not ok:
+                x[0, s], x[1, s], x[2, s] = y0, y1, y2
+                break
+            if full:
+                have = True
+                W0 = Wt
+                for c in range(3):
+                    g[c] = gt[c]
+                for c in range(9):
+                    H[c] = Ht[c]
+    return cost

@@ -89,6 +89,16 @@ def _read_only(a, dtype=np.float64, layout=False):
     return v
 
 
+def _unsigned(a):
+    """The non-negative indices ``a`` viewed as unsigned (no copy): numba then
+    skips its test for a negative index at every access.
+
+    >>> _unsigned(np.arange(3, dtype=np.int32)).dtype
+    dtype('uint32')
+    """
+    return a.view(np.uint32 if a.dtype.itemsize == 4 else np.uint64)
+
+
 def member_state_arrays(x, t, l0, EA, l_p_elem, off):
     """The arrays of :func:`skfem_peel.truss.member_state`, compiled."""
     ne = t.shape[1]
@@ -120,8 +130,8 @@ def _tangent_args(ms, N_floor, pattern):
         n, x = none, ms.geometry.x
     else:
         n, x = np.ascontiguousarray(ms.n), none
-    return (ms.N, ms.dN_dl, ms.l, n, x, ms.lean, float(N_floor), pattern.t0, pattern.t1,
-            pattern.fpos, pattern.nfn)
+    return (ms.N, ms.dN_dl, ms.l, n, x, ms.lean, float(N_floor), _unsigned(pattern.t0),
+            _unsigned(pattern.t1), pattern.fpos, pattern.nfn)
 
 
 def tangent_sources(ms, N_floor, pattern, src):
@@ -163,8 +173,9 @@ def peel_into(x, starts, X_e, n_p, p_col, l0, l_p, EA, Jb, dJb, pattern, rate, d
     order), compiled, every array read in place; ``rate`` (``(len(p_col),
     3)``) gets ``dl_p/dx_s``."""
     c, i = _read_only, np.int64
-    _kernels().peel_into(c(x), c(starts, starts.dtype), c(X_e, layout=True), c(n_p, layout=True),
-                         c(p_col, i), c(l0), c(l_p), c(EA), c(Jb), c(dJb),
+    u = _unsigned
+    _kernels().peel_into(c(x), u(c(starts, starts.dtype)), c(X_e, layout=True),
+                         c(n_p, layout=True), u(c(p_col, i)), c(l0), c(l_p), c(EA), c(Jb), c(dJb),
                          c(pattern.fpos, pattern.fpos.dtype),
                          c(pattern.lower_slot, pattern.lower_slot.dtype), rate, data)
 
@@ -252,8 +263,9 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
     sums = np.empty(6)
     W, A = (np.empty(ne), np.empty(npl)) if energies else (np.empty(0), np.empty(0))
     Jb, _ = m.adhesion.Jb_all(l_p_n)
-    _kernels().evaluate(x, problem.t0, problem.t1, m.l0, problem.EA, problem.peel_of,
-                        problem.start_p, m.front_node, m.X_e, m.n_p, problem.l0_p,
+    u = _unsigned
+    _kernels().evaluate(x, u(problem.t0), u(problem.t1), m.l0, problem.EA, problem.peel_of,
+                        u(problem.start_p), u(m.front_node), m.X_e, m.n_p, problem.l0_p,
                         problem.EA_p, np.ascontiguousarray(Jb, dtype=float),
                         np.ascontiguousarray(l_p_n, dtype=float), detached,
                         problem.formulation == "paper",

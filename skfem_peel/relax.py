@@ -225,6 +225,9 @@ class Relaxation:
         energy) the norm of the local residual."""
         if nodes.size == 0:
             return 0
+        if self.problem._fused:                 # the same, node by node, compiled
+            return self._relax_compiled(x, l_p_n, detached, l_p, nodes, iterations, tol,
+                                        residual)
         cost = 0
         for S in self.colouring(nodes):
             E, own = self._gather(S)
@@ -281,3 +284,27 @@ class Relaxation:
                 if here is None:
                     x[:, S] = x0 + np.where(ok, alpha, 0.0) * d
         return cost
+
+    def _relax_compiled(self, x, l_p_n, detached, l_p, nodes, iterations, tol, residual):
+        """:meth:`relax` in one compiled call (a uniform substrate, a plain
+        criterion, a large model: see ``Problem._fused``): each node's local
+        Newton iteration and search in turn, the colour classes one after the
+        other, so the result is the NumPy reference's to round-off; the cost
+        counts only the nodes still iterating."""
+        pb = self.problem
+        m = pb.model
+        order = np.concatenate(self.colouring(nodes))
+        Jb = m.adhesion.Jb_all(l_p_n)[0]
+        y = x if x.flags.c_contiguous and x.dtype == np.float64 else np.ascontiguousarray(x, float)
+        u = fast._unsigned
+        cost = fast._kernels().relax_nodes(
+            u(order), y, self.free_mask, u(self.ptr), u(self.members), u(pb.t0), u(pb.t1),
+            m.l0, pb.EA,
+            pb.peel_of, m.X_e, m.n_p, pb.l0_p, pb.EA_p, np.ascontiguousarray(Jb, dtype=float),
+            np.ascontiguousarray(l_p_n, dtype=float), detached, pb.formulation == "paper",
+            np.zeros(m.npeel) if l_p is None else np.ascontiguousarray(l_p, dtype=float),
+            l_p is not None, 1e-13, 100, float(pb.N_floor), int(iterations), float(tol),
+            bool(residual), SIGMA)
+        if y is not x:
+            x[...] = y
+        return int(cost)

@@ -3,7 +3,7 @@ factorization compiled, a tangent changed at a few members refactored in part.""
 import numpy as np
 import pytest
 import scipy.sparse as sps
-from scipy.sparse.linalg import spsolve
+from scipy.sparse.linalg import norm as spnorm, spsolve
 
 import skfem_peel as sp
 from skfem_peel import fast
@@ -30,21 +30,30 @@ def _full(U):
     return (U + U.T - sps.diags(U.diagonal())).tocsc()
 
 
+def _assert_solves(U, y, b):
+    """``y`` solves ``K y = b`` (``K`` the symmetric matrix of the triangle
+    ``U``) to a backward error of 1e-13, and equals SciPy's direct solve to
+    what the conditioning allows (the perturbed tangents here reach 1e8)."""
+    K = _full(U)
+    scale = spnorm(K, np.inf) * np.abs(y).max() + np.abs(b).max()
+    assert np.abs(K @ y - b).max() <= 1e-13 * scale
+    want = spsolve(K, b)
+    np.testing.assert_allclose(y, want, rtol=1e-6, atol=1e-10 * np.abs(want).max())
+
+
 def test_factor_and_solve_match_a_direct_solve(tangent):
     from skfem_peel.ldl import LDL
     pb, x, ev, K = tangent
     U = K.upper
     f = LDL(U)                                   # QDLDL's first factorization
     b = np.random.default_rng(0).normal(size=U.shape[0])
-    want = spsolve(_full(U), b)
-    np.testing.assert_allclose(f.solve(b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+    _assert_solves(U, f.solve(b), b)
     D0, L0 = f.D.copy(), f.Lx.copy()
     U2 = U.copy()
     U2.data = U.data * (1.0 + 0.01 * np.random.default_rng(1).random(U.nnz))
     f.update(U2)                                 # the compiled factorization, every row
     assert f.rows_last == f.n
-    want2 = spsolve(_full(U2), b)
-    np.testing.assert_allclose(f.solve(b), want2, rtol=1e-8, atol=1e-10 * np.abs(want2).max())
+    _assert_solves(U2, f.solve(b), b)
     f.update(U)                                  # back: QDLDL's factors to round-off
     np.testing.assert_allclose(f.D, D0, rtol=0, atol=1e-12 * np.abs(D0).max())
     np.testing.assert_allclose(f.Lx, L0, rtol=0, atol=1e-8 * np.abs(L0).max())
@@ -75,8 +84,7 @@ def test_partial_refactorization_is_the_full_one(tangent):
     np.testing.assert_allclose(part[1], f.D, rtol=0, atol=1e-12 * np.abs(f.D).max())
     np.testing.assert_allclose(part[0], f.Lx, rtol=0, atol=1e-9 * np.abs(f.Lx).max())
     b = rng.normal(size=f.n)
-    want = spsolve(_full(K2.upper), b)
-    np.testing.assert_allclose(f.solve(b), want, rtol=1e-8, atol=1e-10 * np.abs(want).max())
+    _assert_solves(K2.upper, f.solve(b), b)
     # a change reaching most rows is refactored whole
     f.update(K2.upper, changed=np.arange(f.n))
     assert f.rows_last == f.n

@@ -144,3 +144,45 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypa
     W_full, A_full = pb.energy(full)
     np.testing.assert_allclose(W, W_full, rtol=1e-10, atol=1e-14 * F)
     np.testing.assert_allclose(A, A_full, rtol=1e-10, atol=1e-16)
+
+
+@pytest.mark.parametrize("formulation", ["consistent", "paper"])
+@pytest.mark.parametrize("with_l_p", [True, False])
+def test_compiled_relaxation_equals_the_numpy_one(formulation, with_l_p, monkeypatch):
+    """The compiled relaxation (node by node, colour class after colour class)
+    moves every junction where the NumPy one (class by class, batched) does,
+    to round-off, with fronts moving, slack members and fixed components
+    (the prescribed root's neighbours), and spends at most its member
+    evaluations."""
+    pytest.importorskip("numba")
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
+    scene, _ = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=1.2)
+    m = scene.compile()
+    res = sp.solve(m, increments=12, tension_only="slack", formulation=formulation)
+    assert res.ok
+    pb = Problem(m, formulation, tension_only="slack")
+    assert pb._fused
+    lp_n = res.peel_length[-1].copy()
+    det = np.zeros(m.npeel, bool)
+    det[:3] = True                                    # some strips off
+    x = res.positions[-1].copy()
+    pb.place_prescribed(x, 1.05 * m.t_end)
+    rng = np.random.default_rng(3)                    # junctions off equilibrium: some slack
+    x[:, pb.free_nodes] += 0.02 * np.median(m.l0) * rng.standard_normal(
+        (3, pb.free_nodes.size))
+    ev = pb.evaluate(x.copy(), lp_n, det)
+    assert ev.moving.any() and ev.ms.slack.any()
+    hot = pb.free_nodes                               # every junction
+    rel = Relaxation(pb)
+    l_p = ev.l_p if with_l_p else None
+    costs = []
+    out = []
+    for fused in (True, False):
+        monkeypatch.setattr(Problem, "_fused", property(lambda self, f=fused: f))
+        y = x.copy()
+        costs.append(rel.relax(y, lp_n, det, l_p, hot, residual=formulation == "paper"))
+        out.append(y)
+    a, b = out
+    assert np.abs(a - x).max() > 1e-6                 # it moved the junctions
+    np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(x).max())
+    assert 0 < costs[0] <= costs[1]
