@@ -879,3 +879,25 @@ def relax_nodes(order, x, free, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p,
                 for c in range(9):
                     H[c] = Ht[c]
     return cost
+
+
+# -- sums of the energy merit (skfem_peel.iterate) ------------------------------------
+
+@_jit
+def sum_diff(a, b):  # pragma: no cover - compiled
+    """``sum(b - a)`` and ``sum(|a|)`` in one pass, no temporary; the first
+    compensated (Neumaier): its error is a few ulps of ``sum |b - a|``, below
+    NumPy's pairwise sum of the differences."""
+    s = 0.0
+    comp = 0.0
+    t = 0.0
+    for i in range(a.size):
+        v = b[i] - a[i]
+        u = s + v
+        if abs(s) >= abs(v):
+            comp += (s - u) + v
+        else:
+            comp += (v - u) + s
+        s = u
+        t += abs(a[i])
+    return s + comp, t

@@ -99,6 +99,17 @@ def _unsigned(a):
     return a.view(np.uint32 if a.dtype.itemsize == 4 else np.uint64)
 
 
+def sum_diff(a, b):
+    """``(sum(b - a), sum(|a|))`` of two arrays of the same size, compiled, in
+    one pass (the first compensated).
+
+    >>> sum_diff(np.array([1.0, 2.0]), np.array([1.5, 2.0]))
+    (0.5, 3.0)
+    """
+    s, t = _kernels().sum_diff(_read_only(a), _read_only(b))
+    return float(s), float(t)
+
+
 def member_state_arrays(x, t, l0, EA, l_p_elem, off):
     """The arrays of :func:`skfem_peel.truss.member_state`, compiled."""
     ne = t.shape[1]

@@ -7,6 +7,7 @@ from typing import Optional
 
 import numpy as np
 
+from . import fast
 from .problem import EPS, Evaluation, Problem, State
 
 
@@ -67,6 +68,7 @@ class Iterate:
     norm: float              # ||r||_2
     on: np.ndarray           # nodes resting on the substrate (into Problem.c_nodes)
     _energies: Optional[tuple] = field(default=None, repr=False)
+    _noise: Optional[float] = field(default=None, repr=False)
 
     def _energy(self) -> tuple:
         if self._energies is None:
@@ -86,12 +88,22 @@ class Iterate:
 
     def energy_change(self, other: "Iterate") -> float:
         """``Phi(other) - Phi(self)``, summed member by member (the
-        differences are small where the totals are not)."""
+        differences are small where the totals are not); compiled for large
+        models (one compensated pass, no temporary)."""
+        if fast.enabled(self.W.size):
+            return fast.sum_diff(self.W, other.W)[0] + fast.sum_diff(self.A, other.A)[0]
         return float(np.sum(other.W - self.W) + np.sum(other.A - self.A))
 
     def noise(self) -> float:
-        """Round-off level of an energy difference."""
-        return 64 * EPS * float(np.sum(np.abs(self.W)) + np.sum(np.abs(self.A)))
+        """Round-off level of an energy difference (computed once)."""
+        if self._noise is None:
+            W, A = self.W, self.A
+            if fast.enabled(W.size):
+                t = fast.sum_diff(W, W)[1] + fast.sum_diff(A, A)[1]
+            else:
+                t = float(np.sum(np.abs(W)) + np.sum(np.abs(A)))
+            self._noise = 64 * EPS * t
+        return self._noise
 
     def finite(self) -> bool:
         """No NaN or infinity in the residual, the member state or the peel

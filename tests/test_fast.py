@@ -583,3 +583,37 @@ def test_unheld_slack_scan_matches_numpy(kernel):
         found[name] = unheld_slack(pb, it)
     assert found["numpy"].size >= 3
     np.testing.assert_array_equal(found["numba"], found["numpy"])
+
+
+def test_energy_change_is_summed_exactly_enough(kernel):
+    """The energy merit's difference ``Phi(b) - Phi(a)`` member by member and
+    its round-off level: the compiled compensated sum is within a few ulps of
+    the exactly rounded sum (``math.fsum``), also where a running sum would
+    lose every small change next to a large one, and NumPy's value is within
+    the merit's noise; both noise levels are ``64 eps sum(W + A)``."""
+    import math
+
+    from skfem_peel.iterate import Iterate
+    rng = np.random.default_rng(5)
+    n = 200_000
+    Wa = rng.lognormal(-8.0, 3.0, n)                      # energies over many decades
+    # a large rise at the first member, the same fall at the last, and small
+    # changes between, each below half an ulp of the large one
+    Wa[0] = Wa[-1] = 1e3
+    dW = 4e-14 * rng.random(n)
+    dW[0], dW[-1] = 1e3, -1e3
+    Wb = Wa + dW
+    Aa, Ab = rng.random(50), rng.random(50)
+    d = np.concatenate((Wb - Wa, Ab - Aa))
+    exact, scale = math.fsum(d), math.fsum(np.abs(d))
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        a = Iterate(None, None, None, None, 0.0, None, _energies=(Wa, Aa))
+        b = Iterate(None, None, None, None, 0.0, None, _energies=(Wb, Ab))
+        out[name] = (a.energy_change(b), a.noise())
+    eps = np.finfo(float).eps
+    assert abs(out["numba"][0] - exact) <= 4 * eps * scale
+    assert abs(out["numpy"][0] - exact) <= out["numpy"][1]
+    assert out["numba"][1] == pytest.approx(out["numpy"][1], rel=1e-12)
+    assert out["numba"][1] == pytest.approx(64 * eps * (Wa.sum() + Aa.sum()))
