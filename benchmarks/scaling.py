@@ -108,6 +108,12 @@ def _touch_kernels(sc):
                             np.ascontiguousarray(m.X_e[:, mv]),
                             np.ascontiguousarray(m.n_p[:, mv]), pb.l0_p[mv], it.ev.l_p[mv],
                             pb.EA_p[mv], Jb, dJb, pb.phi_fn, np.arange(mv.size), compiled=True)
+    # the return map of the relaxed junctions' fronts (Relaxation.moved)
+    from skfem_peel.peel import return_map
+    att = np.arange(m.npeel)
+    return_map(np.take(itc.x, m.t[0, m.peel_elem], axis=1), m.X_e[:, att], m.n_p[:, att],
+               pc.l0_p, np.zeros(m.npeel), pc.EA_p, m.adhesion, att, pc.phi_fn,
+               tension_only=True, l_p0=itc.ev.l_p, compiled=True)
     pb.second_order_forces(it.ev, np.ones(pb.free.size))
     for N in (it.ev.ms.N, it.ev.ms.N.copy()):          # (read-only: a type of its own)
         internal_forces(N, it.ev.ms.n, m.t, m.nnodes)

@@ -243,11 +243,10 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, rtol
     ``(l_p, active, moving, phi_trial)``."""
     m = l_p_n.size
     out = (np.empty(m), np.empty(m, bool), np.empty(m, bool), np.empty(m))
-    c = np.ascontiguousarray
-    _kernels().return_map(c(x_s, dtype=float), c(X_e), c(n_p), c(l0, dtype=float),
-                          c(l_p_n, dtype=float), c(EA, dtype=float), c(Jb, dtype=float),
+    c = _read_only                       # (one specialization whoever made the inputs)
+    _kernels().return_map(c(x_s), c(X_e), c(n_p), c(l0), c(l_p_n), c(EA), c(Jb),
                           bool(paper), bool(tension_only),
-                          np.zeros(m) if l_p0 is None else c(l_p0, dtype=float),
+                          c(np.zeros(m) if l_p0 is None else l_p0),
                           l_p0 is not None, float(rtol), int(maxiter), *out)
     return out
 

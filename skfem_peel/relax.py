@@ -297,12 +297,16 @@ class Relaxation:
         Jb = m.adhesion.Jb_all(l_p_n)[0]
         y = x if x.flags.c_contiguous and x.dtype == np.float64 else np.ascontiguousarray(x, float)
         u = fast._unsigned
+
+        def r(a, layout=False):        # read-only inputs: one specialization whoever calls
+            return fast._read_only(a, a.dtype, layout)
+
         cost = fast._kernels().relax_nodes(
-            u(order), y, self.free_mask, u(self.ptr), u(self.members), u(pb.t0), u(pb.t1),
-            m.l0, pb.EA,
-            pb.peel_of, m.X_e, m.n_p, pb.l0_p, pb.EA_p, np.ascontiguousarray(Jb, dtype=float),
-            np.ascontiguousarray(l_p_n, dtype=float), detached, pb.formulation == "paper",
-            np.zeros(m.npeel) if l_p is None else np.ascontiguousarray(l_p, dtype=float),
+            u(order), y, r(self.free_mask), u(r(self.ptr)), u(r(self.members)), u(r(pb.t0)),
+            u(r(pb.t1)), r(m.l0), r(pb.EA), r(pb.peel_of), r(m.X_e, True), r(m.n_p, True),
+            r(pb.l0_p), r(pb.EA_p), r(np.asarray(Jb, dtype=float)),
+            r(np.asarray(l_p_n, dtype=float)), r(detached), pb.formulation == "paper",
+            r(np.zeros(m.npeel) if l_p is None else np.asarray(l_p, dtype=float)),
             l_p is not None, 1e-13, 100, float(pb.N_floor), int(iterations), float(tol),
             bool(residual), SIGMA)
         if y is not x:

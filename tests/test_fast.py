@@ -388,8 +388,8 @@ def test_linearized_warm_start(formulation, kernel):
 
 
 def test_one_compiled_specialization_per_layout(kernel, monkeypatch):
-    """The eq. 26 kernel is called with one numba type whoever calls it (the
-    global tangent, the local relaxation) but for the layout of the front
+    """The eq. 26 kernels, the relaxation and the return map are each called
+    with one numba type whoever calls them but for the layout of the front
     arrays: a view of the scene's columns, or a C-ordered array — no
     specialization for a writeable flag, an integer width or a Fortran-ordered
     gather, each of which numba would compile anew inside a solve (half a
@@ -412,13 +412,25 @@ def test_one_compiled_specialization_per_layout(kernel, monkeypatch):
     for scene in (stalk_network()[0], mixed):
         m = scene.compile()
         assert m.X_e.flags.c_contiguous or np.shares_memory(m.X_e, scene.columns()["front"])
-        res = sp.solve(m, increments=10, tension_only="slack", formulation="consistent")
-        assert res.status == "completed" and res.peel_length[-1].max() > 0
-    sigs = _kernels.peel_correction.signatures
-    assert sigs
-    fronts = (2, 3)                                  # X_e, n_p
-    assert len({tuple(t for i, t in enumerate(sg) if i not in fronts) for sg in sigs}) == 1
-    assert {sg[i].layout for sg in sigs for i in fronts} <= {"A", "C"}
+        for formulation in ("consistent", "paper"):
+            res = sp.solve(m, increments=10, tension_only="slack", formulation=formulation)
+            assert res.status == "completed" and res.peel_length[-1].max() > 0
+    # the eq. 26 blocks of the paper's tangent, of the consistent one (into the
+    # triangle), the compiled relaxation and the return map of relaxed fronts
+    for kern, fronts in ((_kernels.peel_correction, (2, 3)), (_kernels.peel_into, (2, 3)),
+                         (_kernels.relax_nodes, (10, 11))):
+        sigs = kern.signatures
+        assert sigs
+        assert len({tuple(t for i, t in enumerate(sg) if i not in fronts)
+                    for sg in sigs}) == 1
+        assert {sg[i].layout for sg in sigs for i in fronts} <= {"A", "C"}
+    # the return map of a few fronts (the relaxed junctions'), writeable or not
+    x_s, X_e, n_p = np.zeros((3, 2)), np.array([[1.0, 2.0], [0, 0], [0, 0]]), np.eye(3)[:, :2]
+    for make in (np.array, fast._read_only):
+        fast.return_map(make(x_s), make(X_e), make(n_p), make(np.ones(2)), make(np.zeros(2)),
+                        make(np.ones(2)), make(np.full(2, 0.01)), False, True,
+                        make(np.zeros(2)), 1e-13, 100)
+    assert len(_kernels.return_map.signatures) == 1
 
 
 def test_detachment_runs_agree(kernel):
