@@ -98,7 +98,7 @@ class Iterate:
         """Round-off level of an energy difference (computed once)."""
         if self._noise is None:
             W, A = self.W, self.A
-            if fast.enabled(W.size):
+            if fast.enabled(W.size):      # (sum_diff's second value: sum |a|, one pass)
                 t = fast.sum_diff(W, W)[1] + fast.sum_diff(A, A)[1]
             else:
                 t = float(np.sum(np.abs(W)) + np.sum(np.abs(A)))
