@@ -456,6 +456,66 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
 
 
 @_jit
+def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, node_dofs, du,
+                    go, off):  # pragma: no cover - compiled
+    """:func:`skfem_peel.globalization.starting_fronts` (consistent
+    criterion), front by front: ``go[i]`` where the step ``du`` (free DOFs)
+    raises phi of the ``quiet`` front ``i`` above zero at first order, and
+    then its offset in ``-r``, ``(dr/dl_p) phi / g``, in ``off[:, i]``.  Returns the
+    number of them."""
+    count = 0
+    for i in range(quiet.size):
+        go[i] = False
+        if not quiet[i]:
+            continue
+        s = start_p[i]
+        f = fpos[s]
+        ds0 = ds1 = ds2 = 0.0
+        if f >= 0:
+            k = node_dofs[0, f]
+            if k >= 0:
+                ds0 = du[k]
+            k = node_dofs[1, f]
+            if k >= 0:
+                ds1 = du[k]
+            k = node_dofs[2, f]
+            if k >= 0:
+                ds2 = du[k]
+        lp = l_p[i]
+        d0 = X_e[0, i] + lp * n_p[0, i] - x[0, s]                   # eq. 8
+        d1 = X_e[1, i] + lp * n_p[1, i] - x[1, s]
+        d2 = X_e[2, i] + lp * n_p[2, i] - x[2, s]
+        ln = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+        inv_ln = 1.0 / ln
+        n0, n1, n2 = d0 * inv_ln, d1 * inv_ln, d2 * inv_ln
+        c = n_p[0, i] * n0 + n_p[1, i] * n1 + n_p[2, i] * n2
+        inv_ls = 1.0 / (l0[i] + lp)                                  # eq. 11
+        lam = ln * inv_ls
+        inv_lam = (l0[i] + lp) * inv_ln
+        ea = EA[i]
+        phi, f_lam, f_c = _criterion(lam, inv_lam, c, ea, Jb[i], False)
+        q0, q1, q2 = n_p[0, i] - c * n0, n_p[1, i] - c * n1, n_p[2, i] - c * n2
+        a_n = -f_lam * inv_ls
+        a_q = -f_c * inv_ln
+        lin = phi + (a_n * n0 + a_q * q0) * ds0 + (a_n * n1 + a_q * q1) * ds1 \
+            + (a_n * n2 + a_q * q2) * ds2
+        if lin <= 0.0:
+            continue
+        go[i] = True
+        count += 1
+        eps = np.log(lam)
+        N = ea * eps * inv_lam
+        dN_dlam = ea * (1.0 - eps) * inv_lam * inv_lam
+        g = f_lam * (c - lam) * inv_ls + f_c * (1.0 - c * c) * inv_ln - dJb[i]   # eq. 21
+        r_n = -dN_dlam * (c - lam) * inv_ls * phi / g
+        r_q = -N * inv_ln * phi / g
+        off[0, i] = r_n * n0 + r_q * q0
+        off[1, i] = r_n * n1 + r_q * q1
+        off[2, i] = r_n * n2 + r_q * q2
+    return count
+
+
+@_jit
 def add_at(flat, idx, du):  # pragma: no cover - compiled
     """``flat[idx] += du`` (distinct ``idx``) in one pass."""
     for k in range(idx.size):

@@ -447,6 +447,32 @@ class Tangent:
         np.add.at(d, self.pattern.fpos[nodes], blocks.reshape(9, -1).T)
         return self._derived(src)
 
+    def add_node_blocks(self, nodes, blocks) -> "Tangent":
+        """Add the symmetric 3x3 ``blocks`` (3, 3, k) to the diagonal blocks
+        of ``nodes`` (k,) *in place* (entries of prescribed DOFs dropped): a
+        change of a few junctions' stiffness (fronts modelled moving, eq. 26)
+        without assembling again.  The DOFs it changes are added to
+        :attr:`pending` as :meth:`add_member_blocks` does."""
+        p = self.pattern
+        fp = p.fpos[np.asarray(nodes)]
+        dk = np.asarray(blocks, dtype=float).reshape(9, -1).T
+        ok = np.nonzero(fp >= 0)[0]
+        fp, dk = fp[ok], dk[ok]
+        if self.src is None:
+            assert p.lower_slot is not None, \
+                "node blocks need the sources or the triangle's slots"
+            slots = p.node_slots(fp)
+            keep = slots >= 0
+            np.add.at(self._upper.data, slots[keep], dk[keep])
+        else:
+            np.add.at(self.src[:9 * p.nfn].reshape(p.nfn, 9), fp, dk)
+            self._upper = None
+        self._full = self._diag = None
+        if self.pending is not None:
+            dofs = p.node_dofs[:, fp].ravel()
+            self.pending = np.union1d(self.pending, dofs[dofs >= 0])
+        return self
+
     def add_member_blocks(self, members, dk) -> "Tangent":
         """Add the element matrices ``[[dk, -dk], [-dk, dk]]`` of the
         ``members`` (m,) (``dk`` (m, 9), symmetric 3x3 blocks flattened; the

@@ -201,6 +201,24 @@ def unheld_members(slack, moving, detached, peel_of, t0, t1, fpos, nnodes):
     return out[:c].copy(), held
 
 
+def starting_fronts(problem, x, l_p, quiet, du):
+    """The scan of :func:`skfem_peel.globalization.starting_fronts`,
+    compiled: ``(fronts, offsets)``, the ``quiet`` fronts the step ``du``
+    starts at first order and their residual offsets ``(3, k)``."""
+    m, p = problem.model, problem.pattern
+    Jb, dJb = m.adhesion.Jb_all(l_p)
+    go = np.empty(quiet.size, dtype=np.bool_)
+    off = np.empty((3, quiet.size))
+    _kernels().starting_fronts(
+        _read_only(x), _unsigned(problem.start_p), _read_only(m.X_e, layout=True),
+        _read_only(m.n_p, layout=True), _read_only(problem.l0_p), _read_only(l_p),
+        _read_only(problem.EA_p), _read_only(Jb), _read_only(dJb), _read_only(quiet, np.bool_),
+        _read_only(p.fpos, np.int64), _read_only(p.node_dofs, np.int64), _read_only(du), go,
+        off)
+    idx = np.nonzero(go)[0]
+    return idx, off[:, idx]
+
+
 def node_sums(fp, blocks, nfn):
     """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
     skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""

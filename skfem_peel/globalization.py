@@ -47,6 +47,7 @@ from . import fast
 
 from .errors import SolveError
 from .iterate import Iterate, Settings, Stats, iterate
+from .peel import front_kinematics, phi_consistent
 from .problem import Problem, State
 
 logger = logging.getLogger(__name__)
@@ -65,6 +66,12 @@ ANTICIPATE = True
 #: Whether a trial whose rejection the energy of the slack members it makes
 #: taut proves (:func:`certain_rejection`) is skipped, not evaluated.
 FORESEE = True
+#: Whether the first direction models as moving the fronts it starts
+#: (:func:`starting_fronts`), recomputed up to ``PREDICT_ROUNDS`` times while
+#: at least ``PREDICT_MIN`` fronts are predicted to start.
+PREDICT_FRONTS = True
+PREDICT_ROUNDS = 3
+PREDICT_MIN = 1
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -237,8 +244,10 @@ def _model(problem: Problem, it: Iterate, taut):
     """Tangent and right-hand side of the Newton system at ``it``: nodes on
     the substrate held there; ``taut`` slack members modelled as taut springs
     with their gap, ``1/2 k (t + a.du)^2`` with ``t = l - l* < 0``."""
-    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut), it.on)
+    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut, it.fronts), it.on)
     rhs = -it.r
+    if it.model_rhs is not None:
+        rhs = rhs + it.model_rhs
     if taut is not None and len(taut):
         rhs = rhs - problem.gap_forces(it.ev, taut)
     return K, rhs
@@ -464,16 +473,129 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple:
     """The Newton direction of a step and the slack members it models as
     taut: those of :func:`unheld_slack` (with :data:`ANTICIPATE`), unless
-    modelling them so gives no descent direction of the energy."""
-    taut = unheld_slack(problem, it) if ANTICIPATE else np.zeros(0, np.int64)
-    if taut.size:
-        du = merit.direction(problem, it, stats, taut)
+    modelling them so gives no descent direction of the energy.  With
+    :data:`PREDICT_FRONTS` (energy merit), fronts the direction would start
+    (:func:`starting_fronts`) are modelled moving and the direction
+    recomputed, up to :data:`PREDICT_ROUNDS` times."""
+    unheld = unheld_slack(problem, it) if ANTICIPATE else np.zeros(0, np.int64)
+    taut: Optional[np.ndarray] = None
+    du = None
+    if unheld.size:
+        du = merit.direction(problem, it, stats, unheld)
         if merit.name != "energy" or float(it.g @ du) < 0:
             stats.anticipated += 1
             logger.debug("%d slack members of junctions held by no stiff member modelled "
-                         "taut in the first direction", taut.size)
-            return du, taut
-    return merit.direction(problem, it, stats), None
+                         "taut in the first direction", unheld.size)
+            taut = unheld
+        else:
+            du = None
+    if du is None:
+        du = merit.direction(problem, it, stats)
+    if PREDICT_FRONTS and merit.name == "energy":
+        for _ in range(PREDICT_ROUNDS):
+            new, off = starting_fronts(problem, it, du)
+            grip = tautening(problem, it, du, taut)
+            if new.size + grip.size < PREDICT_MIN:
+                break
+            old = it.fronts, it.model_rhs
+            if new.size:
+                it.fronts = new if old[0] is None else np.union1d(old[0], new)
+                it.model_rhs = off if old[1] is None else old[1] + off
+            taut1 = grip if taut is None else np.union1d(taut, grip)
+            du1 = merit.direction(problem, it, stats, taut1)
+            if float(it.g @ du1) >= 0:
+                it.fronts, it.model_rhs = old
+                break
+            stats.predicted += 1
+            logger.debug("%d fronts the step starts modelled moving, %d slack members it "
+                         "makes taut modelled taut; direction recomputed", new.size, grip.size)
+            du, taut = du1, taut1
+    return du, taut
+
+
+def tautening(problem: Problem, it: Iterate, du: np.ndarray, taut) -> np.ndarray:
+    """Slack members (not in ``taut``) longer than stress-free at ``x + du``."""
+    ev = it.ev
+    e = np.nonzero(ev.slack)[0]
+    if taut is not None and len(taut):
+        e = e[~np.isin(e, taut)]
+    pe = np.take(problem.peel_of, e)
+    if ev.detached.any():
+        keep = pe < 0
+        keep[~keep] = ~ev.detached[pe[~keep]]
+        e, pe = e[keep], pe[keep]
+    if e.size == 0:
+        return e
+    m, p = problem.model, problem.pattern
+    assert p is not None, "a step needs free DOFs"
+    t0, t1 = m.t[0, e], m.t[1, e]
+    d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
+    d += p.end_values(du, t1)
+    d -= p.end_values(du, t0)
+    l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
+    return e[np.einsum('ij,ij->j', d, d) > l_star ** 2]
+
+
+def starting_fronts(problem: Problem, it: Iterate, du: np.ndarray) -> tuple:
+    """Attached, taut fronts that do not move in ``it`` (nor in its model)
+    whose criterion the step ``du`` raises above zero at first order,
+    ``phi + (dphi/dx_s) . du_s > 0`` at the bound ``l_p = l_p_n``; and the
+    residual offset of modelling them moving (a free-DOF vector).
+
+    Minimizing the quadratic model of the potential over such a front's
+    ``l_p`` (unbounded) gives eq. 26's block in the tangent and, since
+    ``phi < 0`` at the start, the offset ``-(dr/dl_p) phi / g`` in the
+    gradient (``g = dphi/dl_p``, eq. 21): the front starts only once the step
+    has raised ``phi`` to zero, as a slack member modelled taut must first
+    close its gap."""
+    m, ev = problem.model, it.ev
+    quiet = ~(ev.moving | ev.detached)
+    if it.fronts is not None:
+        quiet[it.fronts] = False
+    quiet &= ~np.take(ev.slack, m.peel_elem)
+    if fast.enabled(m.nelems) and problem.phi_fn is phi_consistent:   # the same, compiled
+        k, f = fast.starting_fronts(problem, it.x, ev.l_p, quiet, du)
+        return k, (_node_forces(problem, problem.start_p[k], f) if k.size else None)
+    cand = np.nonzero(quiet)[0]
+    if cand.size == 0:
+        return cand, None
+    s = np.take(problem.start_p, cand)
+    X_e, n_p = m.X_e[:, cand], m.n_p[:, cand]
+    l, n, c, l_star, lam = front_kinematics(np.take(it.x, s, axis=1), X_e, n_p,
+                                            np.take(problem.l0_p, cand),
+                                            np.take(ev.l_p, cand))
+    Jb, dJb = m.adhesion.Jb_all(ev.l_p)
+    ea = np.take(problem.EA_p, cand)
+    phi, f_lam, f_c = problem.phi_fn(lam, c, ea, np.take(Jb, cand))
+    q = n_p - c * n                                     # (I - n n^T) n_p
+    dphi_dx = -f_lam / l_star * n - f_c / l * q         # (eq. 26's numerator)
+    assert problem.pattern is not None, "a step needs free DOFs"
+    ds = problem.pattern.end_values(du, s)
+    go = phi + np.einsum('ij,ij->j', dphi_dx, ds) > 0
+    if not go.any():
+        return cand[go], None
+    k = np.nonzero(go)[0]
+    n, q, c, l, l_star, lam, ea, phi = (a[..., k] for a in (n, q, c, l, l_star, lam, ea, phi))
+    eps = np.log(lam)
+    N = ea * eps / lam
+    dN_dlam = ea * (1.0 - eps) / lam ** 2
+    dr_dlp = -dN_dlam * (c - lam) / l_star * n - N / l * q
+    g = f_lam[k] * (c - lam) / l_star + f_c[k] * (1.0 - c ** 2) / l - np.take(dJb, cand[k])
+    f = dr_dlp * (phi / g)              # the gradient gains -(dr/dl_p) phi / g: -r this
+    return cand[k], _node_forces(problem, s[k], f)
+
+
+def _node_forces(problem: Problem, nodes: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """The free-DOF vector of the forces ``f`` (3, k) at ``nodes`` (summed)."""
+    p = problem.pattern
+    assert p is not None, "forces at free DOFs need free DOFs"
+    out = np.zeros(problem.free.size)
+    fp = p.fpos[nodes]
+    ok = fp >= 0
+    dofs = p.node_dofs[:, fp[ok]]
+    held = dofs >= 0
+    np.add.at(out, dofs[held], f[:, ok][held])
+    return out
 
 
 def _second_order_correction(problem, state, it, trial, du, taut, merit, stats):

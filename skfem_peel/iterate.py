@@ -33,6 +33,7 @@ class Stats:
     foreseen: int = 0            # trials not evaluated (their rejection certain)
     watchdog: int = 0            # rejected full steps given a Newton step of grace
     second_order: int = 0        # second-order corrections tried
+    predicted: int = 0           # directions recomputed with fronts predicted to start
     local: int = 0               # member evaluations of local relaxations
     restarts: int = 0            # paper: restarted from the consistent solution
     cutbacks: int = 0            # increment halvings
@@ -40,7 +41,7 @@ class Stats:
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
-               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "local",
+               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "predicted", "local",
                "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
@@ -69,6 +70,10 @@ class Iterate:
     on: np.ndarray           # nodes resting on the substrate (into Problem.c_nodes)
     _energies: Optional[tuple] = field(default=None, repr=False)
     _noise: Optional[float] = field(default=None, repr=False)
+    #: fronts not moving in ``ev`` that its Newton model has moving (predicted to start)
+    fronts: Optional[np.ndarray] = field(default=None, repr=False)
+    #: their offset in the model's right-hand side ``-r``
+    model_rhs: Optional[np.ndarray] = field(default=None, repr=False)
 
     def _energy(self) -> tuple:
         if self._energies is None:

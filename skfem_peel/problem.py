@@ -371,28 +371,33 @@ class Problem:
         blocks = self.c_kappa[on][None, None, :] * (nrm[:, None] * nrm[None, :])[:, :, None]
         return K.with_node_blocks(self.c_nodes[on], blocks)
 
-    def tangent(self, x: np.ndarray, ev: Evaluation, taut=None) -> Tangent:
+    def tangent(self, x: np.ndarray, ev: Evaluation, taut=None, fronts=None) -> Tangent:
         """Reduced tangent ``K_ff`` (eqs. 23-26; symmetric but for moving
         fronts under the paper's criterion).  ``taut`` (member indices) are
         slack members modelled as taut: their axial stiffness ``EA / l*`` and
         the geometric stiffness of the force they are to carry
-        (:meth:`anticipated_force`).  Called again for the same evaluation
-        and positions with more members taut (the line search's remodel),
-        it changes the last tangent *in place* at those members: what held
-        the last one holds this one (a factorization of it can be updated
-        in part, :attr:`Tangent.pending`)."""
-        taut = np.zeros(0, np.int64) if taut is None else np.asarray(taut)
+        (:meth:`anticipated_force`).  ``fronts`` (peeling strip indices) are
+        fronts that do not move in ``ev`` modelled as moving (eq. 26 at their
+        junctions: the step is expected to start them).  Called again for
+        the same evaluation and positions with more members taut or more
+        fronts moving (the remodels of a step), it changes the last tangent
+        *in place* at those members: what held the last one holds this one (a
+        factorization of it can be updated in part, :attr:`Tangent.pending`)."""
+        none = np.zeros(0, np.int64)
+        taut = none if taut is None else np.asarray(taut)
+        fronts = none if fronts is None else np.asarray(fronts)
         last = self._last
         if TAUT_UPDATE and last is not None and last[0]() is ev and last[1]() is x \
-                and np.all(np.isin(last[2], taut)):
-            # the same iterate with more members taut: only their blocks change
-            # (a taut remodel of a rejected step; eq. 26's blocks and rates stay),
-            # in the last tangent itself
+                and np.all(np.isin(last[2], taut)) and np.all(np.isin(last[4], fronts)):
+            # the same iterate with more members taut or fronts moving: only
+            # their blocks change (eq. 26's rates of the others stay), in the
+            # last tangent itself
             K = self._with_taut(ev, last[3], np.setdiff1d(taut, last[2]))
-            self._last = (last[0], last[1], taut, K)
+            K = self._with_fronts(x, ev, K, np.setdiff1d(fronts, last[4]))
+            self._last = (last[0], last[1], taut, K, fronts)
             return K
-        K = self._assemble(x, ev, taut)
-        self._last = (weakref.ref(ev), weakref.ref(x), taut, K)
+        K = self._assemble(x, ev, taut, fronts)
+        self._last = (weakref.ref(ev), weakref.ref(x), taut, K, fronts)
         return K
 
     def forget_tangent(self) -> None:
@@ -424,7 +429,22 @@ class Problem:
                             self.EA[members] / l_star, self.N_floor)
         return K.add_member_blocks(members, (new - old).reshape(9, -1).T)
 
-    def _assemble(self, x: np.ndarray, ev: Evaluation, taut: np.ndarray) -> Tangent:
+    def _with_fronts(self, x: np.ndarray, ev: Evaluation, K: Tangent,
+                     fronts: np.ndarray) -> Tangent:
+        """``K`` (in place) with the ``fronts`` (not moving in ``ev``) modelled
+        as moving: their eq. 26 blocks at their junctions (consistent
+        criterion: symmetric)."""
+        if fronts.size == 0:
+            return K
+        m = self.model
+        Jb, dJb = m.adhesion.Jb_all(ev.l_p)
+        blocks = peel_tangent_correction(x, m.X_e, m.n_p, self.l0_p, ev.l_p, self.EA_p, Jb,
+                                         dJb, self.phi_fn, fronts,
+                                         compiled=fast.enabled(m.nelems), starts=self.start_p)
+        return K.add_node_blocks(self.start_p[fronts], blocks)
+
+    def _assemble(self, x: np.ndarray, ev: Evaluation, taut: np.ndarray,
+                  fronts: Optional[np.ndarray] = None) -> Tangent:
         m = self.model
         ms = ev.ms
         if len(taut):
@@ -433,6 +453,8 @@ class Problem:
         corr, nodes = None, None
         self._rate = None                 # (a tangent without moving fronts has none)
         idx = np.nonzero(ev.moving)[0]
+        if fronts is not None and fronts.size:
+            idx = np.union1d(idx, fronts)
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         if idx.size:
             # (whole arrays: the compiled kernel reads the moving fronts' entries in place)

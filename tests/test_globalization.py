@@ -120,6 +120,8 @@ def test_a_trial_proven_rejected_is_rejected(monkeypatch):
     gives a proof, the energy merit rejects the trial and its energy change
     is above the proven bound."""
     monkeypatch.setattr(globalization, "FORESEE", False)
+    # (the predicted remodels of the first direction leave few doomed trials)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
     accepts = globalization.Energy.accepts
     seen = []
 
@@ -148,6 +150,8 @@ def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
     from without its value), one evaluation fewer per skipped trial, the
     same result."""
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    # (the predicted remodels of the first direction leave few doomed trials)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
     out = {}
     for on in (True, False):
         monkeypatch.setattr(globalization, "FORESEE", on)

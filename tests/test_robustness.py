@@ -177,19 +177,23 @@ def _in_equilibrium(res):
 def test_fuzzer_scene_that_plain_newton_cannot_solve(monkeypatch):
     """A random network the fuzzing suite found (consistent formulation,
     segmented strips that go slack, a junction whose strips nearly lie in one
-    plane): the energy Newton iteration does not converge even with 8
-    cut-backs; its Levenberg-Marquardt fallback completes it, with every
-    junction in equilibrium."""
-    from skfem_peel import newton
+    plane): the energy Newton iteration without the predicted remodels of
+    its first direction does not converge even with 8 cut-backs; its
+    Levenberg-Marquardt fallback completes it, with every junction in
+    equilibrium.  With them (the default) Newton alone completes it."""
+    from skfem_peel import globalization, newton
     scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_near_mechanism.json")
     solver = dict(settings["solver"])
     monkeypatch.setattr(newton, "DAMPED_ITER", 0)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
     assert sp.solve(scene, **solver).status == "diverged"
-    monkeypatch.setattr(newton, "DAMPED_ITER", 4)
-    res = sp.solve(scene, **solver)
-    assert res.ok, res.message
-    assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
-    _in_equilibrium(res)
+    for damped, predict in ((4, False), (0, True)):
+        monkeypatch.setattr(newton, "DAMPED_ITER", damped)
+        monkeypatch.setattr(globalization, "PREDICT_FRONTS", predict)
+        res = sp.solve(scene, **solver)
+        assert res.ok, res.message
+        assert np.all(np.isfinite(res.positions)) and np.all(np.isfinite(res.peel_length))
+        _in_equilibrium(res)
 
 
 def test_fuzzer_detachment_scene_was_a_spurious_peel_root(monkeypatch):

@@ -1,0 +1,150 @@
+"""Fronts the Newton step starts, modelled moving in its first direction
+(:func:`skfem_peel.globalization.starting_fronts`): the quadratic model of
+the incremental potential minimized over the peel length, checked against
+finite differences of the potential; it changes how a solve gets there,
+not where."""
+import numpy as np
+import pytest
+
+import skfem_peel as sp
+from skfem_peel import fast, globalization
+from skfem_peel.build import hierarchy
+from skfem_peel.iterate import Stats, iterate
+from skfem_peel.problem import Problem, State
+
+EA, JB = 3.0, 0.05
+L0 = np.sqrt(5.0)
+
+
+def _junction():
+    """A free junction hung from a prescribed root by a strip, with one
+    peeling leaf; the junction placed so that the leaf is stretched just
+    short of peeling (phi < 0: the front does not move)."""
+    s = sp.Scene()
+    root = s.add_node([0.0, 0.0, 4.0], name="root")
+    j = s.add_node([0.0, 0.0, 1.0], name="j")
+    s.add_strip(root, j, E=3.0, A=1.0, name="parent")
+    s.add_peeling_strip(j, [2.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=EA, A=1.0, b=1.0, J=JB)
+    s.prescribe(root, [0.0, 0.0, 0.0])
+    m = s.compile()
+    pb = Problem(m, "consistent", tension_only="slack")
+    state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
+                  np.zeros(m.nelems, bool))
+    x = m.X.copy()
+    pb.place_prescribed(x, 0.0)
+    x[:, j] = [-0.13, 0.05, 1.2]
+    it = iterate(pb, state, x, Stats())
+    return pb, it, j
+
+
+def _potential(x_s, l_p):
+    """The leaf's share of the incremental potential, ``1/2 EA l* (ln
+    lambda_e)^2 + J b l_p`` (eqs. 9-13), from its definition: front at
+    ``(2 + l_p, 0, 0)`` (X_e + l_p n_p), stress-free length ``L0`` (the
+    leaf's length as built: junction at (0, 0, 1))."""
+    d = np.array([2.0 + l_p, 0.0, 0.0]) - x_s
+    l_star = L0 + l_p
+    lam = np.linalg.norm(d) / l_star
+    return 0.5 * EA * l_star * np.log(lam) ** 2 + JB * l_p
+
+
+def _derivatives(x_s, l_p, h=1e-4):
+    """Gradient and Hessian of :func:`_potential` in (x_s, l_p), central
+    differences."""
+    z = np.concatenate((x_s, [l_p]))
+    f = lambda v: _potential(v[:3], v[3])
+    g, H = np.zeros(4), np.zeros((4, 4))
+    E = np.eye(4) * h
+    for a in range(4):
+        g[a] = (f(z + E[a]) - f(z - E[a])) / (2 * h)
+        for b in range(4):
+            H[a, b] = (f(z + E[a] + E[b]) - f(z + E[a] - E[b]) - f(z - E[a] + E[b])
+                       + f(z - E[a] - E[b])) / (4 * h * h)
+    return g, H
+
+
+def test_a_started_front_is_the_quadratic_model_minimized_over_its_peel_length():
+    """Pulled up, the junction raises the leaf's phi above zero at first
+    order: the front is predicted to start.  Its model is the quadratic
+    Taylor model of the potential in (x_s, l_p) minimized over l_p: the
+    gradient gains ``-H_xp g_p / H_pp`` (the offset, ``g_p = -phi > 0``)
+    and the junction's block ``-H_xp H_px / H_pp`` (eq. 26), both against
+    finite differences of the potential."""
+    pb, it, j = _junction()
+    front = 0
+    assert not it.ev.moving[front] and not it.ev.slack[pb.model.peel_elem[front]]
+    dofs = [k for k in range(pb.free_flat.size) if pb.free_node[k] == j]
+    du = np.zeros(pb.free_flat.size)
+    du[dofs[2]] = 0.5                                   # up: the leaf stretched more
+    new, off = globalization.starting_fronts(pb, it, du)
+    np.testing.assert_array_equal(new, [front])
+
+    g, H = _derivatives(it.x[:, j], 0.0)
+    assert g[3] > 0                                     # -phi: the front does not move yet
+    np.testing.assert_allclose(-g[3], it.ev.phi[front], rtol=1e-6)
+    offset = H[:3, 3] * g[3] / H[3, 3]
+    block = -np.outer(H[:3, 3], H[3, :3]) / H[3, 3]
+    np.testing.assert_allclose(off[dofs], offset, rtol=1e-5, atol=1e-9)
+
+    K0 = pb.tangent(it.x, it.ev).full.toarray()[np.ix_(dofs, dofs)]
+    pb.forget_tangent()
+    K1 = pb.tangent(it.x, it.ev, fronts=new).full.toarray()[np.ix_(dofs, dofs)]
+    np.testing.assert_allclose(K1 - K0, block, rtol=1e-5, atol=1e-7)
+    # the same in place, on the tangent already made (a remodel of the step)
+    pb.forget_tangent()
+    K = pb.tangent(it.x, it.ev)
+    K2 = pb.tangent(it.x, it.ev, fronts=new)
+    assert K2 is K
+    np.testing.assert_allclose(K2.full.toarray()[np.ix_(dofs, dofs)], K1, rtol=1e-12,
+                               atol=1e-14)
+
+    # pushed down, the junction relaxes the leaf: nothing starts
+    du[dofs[2]] = -0.5
+    assert globalization.starting_fronts(pb, it, du)[0].size == 0
+
+
+@pytest.mark.parametrize("kernel", ["numba"])
+def test_compiled_scan_equals_the_numpy_one(kernel, monkeypatch):
+    """A hierarchy at the onset of peeling and a step that pulls its root:
+    the compiled scan names the same fronts and the same offsets."""
+    pytest.importorskip("numba")
+    scene, info = hierarchy(4, branching=4, J=1.0 / 4 ** 5, delta=0.6)
+    m = scene.compile()
+    pb = Problem(m, "consistent", tension_only="slack")
+    state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
+                  np.zeros(m.nelems, bool))
+    x = m.X.copy()
+    pb.place_prescribed(x, 1.0)
+    it = iterate(pb, state, x, Stats())
+    rng = np.random.default_rng(3)
+    du = 0.05 * rng.standard_normal(pb.free_flat.size)
+    du[pb.free_comp == 2] += 0.2
+    out = {}
+    for name in ("numpy", kernel):
+        monkeypatch.setenv("SKFEM_PEEL_KERNEL", name)
+        out[name] = globalization.starting_fronts(pb, it, du)
+    (a, fa), (b, fb) = out["numpy"], out[kernel]
+    assert 0 < a.size < m.npeel
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(fb, fa, rtol=1e-10, atol=1e-14 * np.abs(fa).max())
+
+
+def test_predicting_changes_the_count_not_the_result(monkeypatch):
+    """The 20-increment hierarchy path at 21 845 members with and without
+    it: the same root reaction and peel lengths to the convergence
+    tolerance, and the directions were remodelled."""
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    out = {}
+    for on in (True, False):
+        monkeypatch.setattr(globalization, "PREDICT_FRONTS", on)
+        seen = []
+        res = sp.solve(scene, increments=20, tension_only="slack", formulation="consistent",
+                       callback=lambda k, s, ev, st: seen.append(st.predicted))
+        assert res.ok
+        out[on] = res, sum(seen)
+    (a, na), (b, nb) = out[True], out[False]
+    assert na > 0 and nb == 0
+    F = np.abs(b.axial_force[-1]).max()
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               atol=1e-6 * F)
+    np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)
