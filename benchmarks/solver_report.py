@@ -110,7 +110,12 @@ def section(res):
         out.append(f"- {g}: {_fmt_fail(case, r)}")
     out += ["", "**Hierarchy path**, 20 increments to u = 2 "
             "(`hierarchy(levels, branching=4, J=1/4^(levels+1), delta=2)`, "
-            "`tension_only=\"slack\"`); time = median of the repeats:", "",
+            "`tension_only=\"slack\"`); time = median of the repeats; *factorizations*: "
+            "numeric factorizations, whole and partial (a partial refactorization "
+            "recomputes only the rows of the junctions a remodel of the step changes and "
+            "their ancestors, `skfem_peel.ldl`), in parentheses their work in whole "
+            "factorizations (each partial one counted as the share of the rows it "
+            "recomputes; where the solver reports it):", "",
             "| members | formulation | current: its | factorizations | time [s] | "
             "baseline: its | factorizations | time [s] | speed-up |",
             "|---|---|---|---|---|---|---|---|---|"]
@@ -119,8 +124,8 @@ def section(res):
         sp = b["seconds"] / c["seconds"] if c.get("seconds") else float("nan")
         flag = lambda r: "" if r["status"] == "completed" else f" ({r['status']})"  # noqa: E731
         out.append(f"| {c.get('members', b.get('members', ''))} | {key.split('-')[1]} | "
-                   f"{c['iterations']}{flag(c)} | {c['factorizations']} | {c['seconds']:.2f} | "
-                   f"{b['iterations']}{flag(b)} | {b['factorizations']} | {b['seconds']:.2f} | "
+                   f"{c['iterations']}{flag(c)} | {_fact(c)} | {c['seconds']:.2f} | "
+                   f"{b['iterations']}{flag(b)} | {_fact(b)} | {b['seconds']:.2f} | "
                    f"{sp:.1f} |")
     runs = res.get("large_runs", {})
     if runs:
@@ -141,6 +146,12 @@ def section(res):
                        f"{fac} | {secs:.0f} | {per} | {rss:.0f} | {r.get('note', '–')} |")
     out += ["", END]
     return "\n".join(out)
+
+
+def _fact(r) -> str:
+    """Factorizations of a run, with their work in whole ones where known."""
+    w = r.get("factor_work")
+    return f"{r['factorizations']}" + ("" if w is None else f" ({w:.0f})")
 
 
 def write_section(res, path):

@@ -160,6 +160,9 @@ def run_case(checkout, case):
     model = scene.compile()
     if count is not None:
         count[0] = 0
+    work = []                  # the factorizations' work, where the solver counts it
+    if "callback" in known:
+        kw["callback"] = lambda k, s, ev, st: work.append(getattr(st, "factor_work", None))
     t0 = time.perf_counter()
     res = sp.solve(model, **kw)
     seconds = time.perf_counter() - t0
@@ -177,6 +180,8 @@ def run_case(checkout, case):
                cutbacks=int(sum(res.cutbacks)), seconds=seconds, finite=finite,
                below=below, members=int(model.nelems),
                force_end=float(np.linalg.norm(res.reactions[-1][:, 0])))
+    if work and None not in work:
+        out["factor_work"] = float(sum(work))
     # a completed run with a NaN or a node below the substrate is not a success
     out["ok"] = bool(res.status == "completed" and finite and below <= 1e-9)
     # a stop that names the node driven through the substrate is the right outcome

@@ -515,6 +515,44 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, nod
     return count
 
 
+@_inline
+def _step_at(node, fpos, node_dofs, step, c):  # pragma: no cover - compiled
+    """Component ``c`` of the free-DOF vector ``step`` at ``node`` (0 where
+    it has no free DOF)."""
+    f = fpos[node]
+    if f < 0:
+        return 0.0
+    k = node_dofs[c, f]
+    return step[k] if k >= 0 else 0.0
+
+
+@_jit
+def stretched_slack(x, t0, t1, fpos, node_dofs, step, l0, peel_of, l_p, slack, skip, idx,
+                    lam):  # pragma: no cover - compiled
+    """The slack members ``e`` (not ``skip[e]``) longer than ``l* = l0 +
+    l_p`` (eq. 11) at ``x + step``: their indices in ``idx[:count]`` and
+    ``lambda_e`` there in ``lam[:count]``; returns ``count``."""
+    count = 0
+    for e in range(t0.size):
+        if not slack[e] or skip[e]:
+            continue
+        a, b = t0[e], t1[e]
+        d0 = x[0, b] - x[0, a] + _step_at(b, fpos, node_dofs, step, 0) \
+            - _step_at(a, fpos, node_dofs, step, 0)
+        d1 = x[1, b] - x[1, a] + _step_at(b, fpos, node_dofs, step, 1) \
+            - _step_at(a, fpos, node_dofs, step, 1)
+        d2 = x[2, b] - x[2, a] + _step_at(b, fpos, node_dofs, step, 2) \
+            - _step_at(a, fpos, node_dofs, step, 2)
+        p = peel_of[e]
+        ls = l0[e] + (l_p[p] if p >= 0 else 0.0)
+        l2 = d0 * d0 + d1 * d1 + d2 * d2
+        if l2 > ls * ls:
+            idx[count] = e
+            lam[count] = np.sqrt(l2) / ls                          # eq. 10
+            count += 1
+    return count
+
+
 @_jit
 def add_at(flat, idx, du):  # pragma: no cover - compiled
     """``flat[idx] += du`` (distinct ``idx``) in one pass."""

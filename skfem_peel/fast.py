@@ -213,10 +213,25 @@ def starting_fronts(problem, x, l_p, quiet, du):
         _read_only(x), _unsigned(problem.start_p), _read_only(m.X_e, layout=True),
         _read_only(m.n_p, layout=True), _read_only(problem.l0_p), _read_only(l_p),
         _read_only(problem.EA_p), _read_only(Jb), _read_only(dJb), _read_only(quiet, np.bool_),
-        _read_only(p.fpos, np.int64), _read_only(p.node_dofs, np.int64), _read_only(du), go,
-        off)
+        p.fpos, p.node_dofs, _read_only(du), go, off)
     idx = np.nonzero(go)[0]
     return idx, off[:, idx]
+
+
+def stretched_slack(problem, x, l_p, slack, step, skip=None):
+    """The scan of :func:`skfem_peel.globalization.tautening` and
+    :func:`skfem_peel.globalization.certain_rejection`, compiled: the slack
+    members (not ``skip``, a mask) longer than stress-free at ``x + step``
+    (``step`` at the free DOFs) and their ``lambda_e`` there."""
+    p = problem.pattern
+    n = slack.size
+    idx, lam = np.empty(n, dtype=np.int64), np.empty(n)
+    c = _kernels().stretched_slack(
+        _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), p.fpos, p.node_dofs,
+        _read_only(step), _read_only(problem.model.l0), problem.peel_of, _read_only(l_p),
+        _read_only(slack, np.bool_), _read_only(np.zeros(n, bool) if skip is None else skip,
+                                                np.bool_), idx, lam)
+    return idx[:c].copy(), lam[:c].copy()
 
 
 def node_sums(fp, blocks, nfn):

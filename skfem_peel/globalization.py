@@ -27,6 +27,16 @@ mechanism of the model, and the slack members that its out-of-balance force
 pulls taut are modelled taut from the first direction on
 (:func:`unheld_slack`), which saves the doomed trial and its refactorization.
 
+More of both is foreseeable from the first direction itself
+(:data:`PREDICT_FRONTS`): the fronts it starts at first order
+(:func:`starting_fronts`) are modelled moving, with the offset that makes
+them start only where the step raises their criterion to zero, and the slack
+members it stretches (:func:`tautening`) are modelled taut with their gap;
+the direction is recomputed with them (the tangent changed in place, its
+factorization redone in part) and tested again, up to
+:data:`PREDICT_ROUNDS` times.  This takes a wave of front releases into the
+step that causes it instead of the next one.
+
 Often a trial needs no evaluation to be rejected: the energy is convex and
 a slack member has none, so the energy of the members a step makes taut is a
 lower bound of what the step adds to the first-order change, and when it
@@ -67,10 +77,11 @@ ANTICIPATE = True
 #: taut proves (:func:`certain_rejection`) is skipped, not evaluated.
 FORESEE = True
 #: Whether the first direction models as moving the fronts it starts
-#: (:func:`starting_fronts`), recomputed up to ``PREDICT_ROUNDS`` times while
-#: at least ``PREDICT_MIN`` fronts are predicted to start.
+#: (:func:`starting_fronts`) and as taut the slack members it stretches
+#: (:func:`tautening`), recomputed up to ``PREDICT_ROUNDS`` times while at
+#: least ``PREDICT_MIN`` of them are predicted.
 PREDICT_FRONTS = True
-PREDICT_ROUNDS = 3
+PREDICT_ROUNDS = 1
 PREDICT_MIN = 1
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
@@ -98,11 +109,13 @@ class Energy:
         mu = self.mu
         while True:
             T = K if mu == 0.0 else K.shifted(mu * problem.D)
+            w0 = problem.linear.work
             try:
                 du, pd = problem.linear.solve_spd(T, rhs, convex=convex)
             except SolveError:
                 du, pd = None, False                 # singular (SuperLU)
             stats.factorizations += 1
+            stats.factor_work += problem.linear.work - w0
             if du is not None and np.all(np.isfinite(du)):
                 if pd or (pd is None and rhs @ du > 0 and du @ (T @ du) > 0):
                     return du
@@ -173,12 +186,13 @@ class Residual:
         mu = 0.0
         while True:
             T = K if mu == 0.0 else K.shifted(mu * problem.D)
-            f0 = problem.linear.factorizations
+            f0, w0 = problem.linear.factorizations, problem.linear.work
             try:
                 du = problem.linear.solve(T, rhs, rtol=eta)
             except SolveError:
                 du = None
             stats.factorizations += max(1, problem.linear.factorizations - f0)
+            stats.factor_work += problem.linear.work - w0
             if du is not None and np.all(np.isfinite(du)):
                 return du
             mu = _next_shift(mu, stats)
@@ -451,14 +465,19 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
     if dec >= 0 or -dec < 1e3 * it.noise():
         return None
     m = problem.model
-    e = np.nonzero(ev.slack)[0]
-    t0, t1 = m.t[0, e], m.t[1, e]
-    d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
-    d += p.end_values(step, t1)
-    d -= p.end_values(step, t0)
-    pe = np.take(problem.peel_of, e)
-    l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
-    lam = np.sqrt(np.einsum('ij,ij->j', d, d)) / l_star       # eq. 10 at x + step
+    if fast.enabled(m.nelems):                          # the slack scan, compiled
+        e, lam = fast.stretched_slack(problem, it.x, ev.l_p, ev.slack, step)
+        pe = np.take(problem.peel_of, e)
+        l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
+    else:
+        e = np.nonzero(ev.slack)[0]
+        t0, t1 = m.t[0, e], m.t[1, e]
+        d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
+        d += p.end_values(step, t1)
+        d -= p.end_values(step, t0)
+        pe = np.take(problem.peel_of, e)
+        l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
+        lam = np.sqrt(np.einsum('ij,ij->j', d, d)) / l_star   # eq. 10 at x + step
     new = lam > 1.0
     if not new.any():
         return None
@@ -474,9 +493,12 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
     """The Newton direction of a step and the slack members it models as
     taut: those of :func:`unheld_slack` (with :data:`ANTICIPATE`), unless
     modelling them so gives no descent direction of the energy.  With
-    :data:`PREDICT_FRONTS` (energy merit), fronts the direction would start
-    (:func:`starting_fronts`) are modelled moving and the direction
-    recomputed, up to :data:`PREDICT_ROUNDS` times."""
+    :data:`PREDICT_FRONTS` (energy merit), the fronts the direction starts
+    (:func:`starting_fronts`) are modelled moving and the slack members it
+    stretches (:func:`tautening`) taut, and the direction is recomputed, up
+    to :data:`PREDICT_ROUNDS` times (only adding: it cannot cycle), as long
+    as it is a descent direction.  The fronts are kept on the iterate
+    (``it.fronts``, ``it.model_rhs``) for the remodels of its line search."""
     unheld = unheld_slack(problem, it) if ANTICIPATE else np.zeros(0, np.int64)
     taut: Optional[np.ndarray] = None
     du = None
@@ -516,6 +538,12 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
 def tautening(problem: Problem, it: Iterate, du: np.ndarray, taut) -> np.ndarray:
     """Slack members (not in ``taut``) longer than stress-free at ``x + du``."""
     ev = it.ev
+    if fast.enabled(problem.model.nelems):             # the same scan, compiled
+        skip = None
+        if taut is not None and len(taut):
+            skip = np.zeros(ev.slack.size, bool)
+            skip[taut] = True
+        return fast.stretched_slack(problem, it.x, ev.l_p, ev.slack, du, skip)[0]
     e = np.nonzero(ev.slack)[0]
     if taut is not None and len(taut):
         e = e[~np.isin(e, taut)]

@@ -25,6 +25,7 @@ class Stats:
     """What one increment's solve cost."""
     iterations: int = 0          # Newton corrections taken
     factorizations: int = 0      # numeric factorizations (shifted ones included)
+    factor_work: float = 0.0     # their work in whole ones (partial ones: their share of rows)
     evaluations: int = 0         # return map + forces
     cuts: int = 0                # line-search step reductions
     shifts: int = 0              # tangent shifted (not positive definite / singular)
@@ -40,7 +41,7 @@ class Stats:
     residuals: list = field(default_factory=list)
     events: list = field(default_factory=list)
 
-    _COUNTS = ("iterations", "factorizations", "evaluations", "cuts", "shifts",
+    _COUNTS = ("iterations", "factorizations", "factor_work", "evaluations", "cuts", "shifts",
                "corrections", "anticipated", "foreseen", "watchdog", "second_order", "predicted", "local",
                "restarts", "cutbacks")
 

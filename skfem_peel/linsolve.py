@@ -83,6 +83,9 @@ class LinearSolver:
         self.fallbacks = 0          # QDLDL answers not trusted, solved by SuperLU
         self.calls = 0
         self.factorizations = 0     # numeric factorizations (QDLDL and SuperLU)
+        #: their work in whole factorizations (a partial refactorization
+        #: counts the share of the rows it recomputes)
+        self.work = 0.0
         self._last = None           # solve with the last factorization (chord steps)
 
     def solve(self, K, rhs, symmetric=None, rtol=1e-13):
@@ -103,6 +106,7 @@ class LinearSolver:
                 return du
             self.fallbacks += 1
         self.factorizations += 1
+        self.work += 1.0
         du, lu = _superlu(T.full, rhs)
         self._last = _exact(lu.solve)
         return du
@@ -134,6 +138,7 @@ class LinearSolver:
                 return None, False
             self._last = _exact(self._qd.solve)
             return du, True
+        self.work += 1.0
         du, lu = _superlu(T.full, rhs)
         self._last = _exact(lu.solve)
         return du, None
@@ -186,7 +191,9 @@ class LinearSolver:
                 self._qd.update(U, upper=True)
         except Exception:               # structurally singular, a zero pivot, ...
             self._qd = None
+            self.work += 1.0
             return False
+        self.work += (self._qd.rows_last / self._qd.n if isinstance(self._qd, LDL) else 1.0)
         self._factored = weakref.ref(T)
         if isinstance(T, Tangent):
             T.pending = np.zeros(0, np.int64)       # factored: no change since

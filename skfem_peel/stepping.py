@@ -155,8 +155,9 @@ def run(problem, result, state, F0, cfg, increments, rtol=None, max_cutbacks=8,
         for e in stats.events:
             e["increment"] = n
         result._append(s, ev, stats, stats.cutbacks, problem.mechanism_nodes(ev))
-        logger.debug("increment %d (t = %.6g): %d iterations, %d factorizations",
-                     n, s.tau, stats.iterations, stats.factorizations)
+        logger.debug("increment %d (t = %.6g): %d iterations, %d factorizations (the work "
+                     "of %.1f whole ones)", n, s.tau, stats.iterations, stats.factorizations,
+                     stats.factor_work)
         if callback is not None:
             callback(n, s, ev, stats)
         return True

@@ -116,13 +116,18 @@ def test_linear_solver_refactors_a_remodel_in_part(tangent):
     assert pd and lin.partial == 0
     K2 = pb.tangent(x, ev, slack)                # the remodel: K updated in place
     assert K2 is K and K.pending.size
+    w = lin.work
     du2, pd2 = lin.solve_spd(K2, rhs)
     assert lin.partial == 1 and lin._qd.rows_last < lin._qd.n // 4
+    # (its work: the share of the rows it recomputed)
+    assert lin.work - w == pytest.approx(lin._qd.rows_last / lin._qd.n)
     want = LinearSolver("superlu").solve(K2, rhs)
     np.testing.assert_allclose(du2, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
     assert K.pending.size == 0                   # factored: nothing pending
     S = K.shifted(1e-3 * pb.D)
     lin.solve_spd(S, rhs)
     K.add_member_blocks(slack[:1], np.eye(3).reshape(1, 9))
+    w = lin.work
     lin.solve_spd(K, rhs)                        # not the last factored (S was)
     assert lin.partial == 1 and lin._qd.rows_last == lin._qd.n
+    assert lin.work - w == 1.0

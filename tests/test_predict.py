@@ -103,30 +103,51 @@ def test_a_started_front_is_the_quadratic_model_minimized_over_its_peel_length()
     assert globalization.starting_fronts(pb, it, du)[0].size == 0
 
 
-@pytest.mark.parametrize("kernel", ["numba"])
-def test_compiled_scan_equals_the_numpy_one(kernel, monkeypatch):
-    """A hierarchy at the onset of peeling and a step that pulls its root:
-    the compiled scan names the same fronts and the same offsets."""
+def test_compiled_scans_equal_the_numpy_ones(monkeypatch):
+    """A hierarchy at the onset of peeling, its junctions shaken so that
+    some members are slack, and a step that pulls its root: the compiled
+    scans name the same fronts with the same offsets, the same slack
+    members made taut (some of them skipped as modelled taut already), and
+    give the same proof of a certain rejection."""
     pytest.importorskip("numba")
     scene, info = hierarchy(4, branching=4, J=1.0 / 4 ** 5, delta=0.6)
     m = scene.compile()
     pb = Problem(m, "consistent", tension_only="slack")
     state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
                   np.zeros(m.nelems, bool))
+    rng = np.random.default_rng(3)
     x = m.X.copy()
     pb.place_prescribed(x, 1.0)
+    x.reshape(-1)[pb.free_flat] += 0.3 * rng.standard_normal(pb.free_flat.size)
     it = iterate(pb, state, x, Stats())
-    rng = np.random.default_rng(3)
+    slack = np.nonzero(it.ev.slack)[0]
+    assert 10 < slack.size < m.nelems // 2
     du = 0.05 * rng.standard_normal(pb.free_flat.size)
     du[pb.free_comp == 2] += 0.2
+    # steps that descend a little and shake a lot (orthogonal to the gradient)
+    down = -it.g / np.linalg.norm(it.g)
+    r = rng.standard_normal(down.size)
+    r -= (r @ down) * down
     out = {}
-    for name in ("numpy", kernel):
+    for name in ("numpy", "numba"):
         monkeypatch.setenv("SKFEM_PEEL_KERNEL", name)
-        out[name] = globalization.starting_fronts(pb, it, du)
-    (a, fa), (b, fb) = out["numpy"], out[kernel]
+        proofs = [globalization.certain_rejection(pb, it, 1e-3 * down + t * r,
+                                                  globalization.Energy())
+                  for t in (0.01, 0.1, 0.3)]
+        out[name] = (globalization.starting_fronts(pb, it, du),
+                     globalization.tautening(pb, it, du, slack[::3]), proofs)
+    ((a, fa), ta, pa), ((b, fb), tb, pb_) = out["numpy"], out["numba"]
     assert 0 < a.size < m.npeel
     np.testing.assert_array_equal(a, b)
     np.testing.assert_allclose(fb, fa, rtol=1e-10, atol=1e-14 * np.abs(fa).max())
+    assert 0 < ta.size and not np.isin(ta, slack[::3]).any()
+    np.testing.assert_array_equal(ta, tb)
+    assert any(p is not None for p in pa)
+    for p, q in zip(pa, pb_):
+        assert (p is None) == (q is None)
+        if p is not None:
+            np.testing.assert_array_equal(p.members, q.members)
+            assert q.lower == pytest.approx(p.lower, rel=1e-12)
 
 
 def test_predicting_changes_the_count_not_the_result(monkeypatch):
