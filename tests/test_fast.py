@@ -388,9 +388,10 @@ def test_linearized_warm_start(formulation, kernel):
 
 
 def test_one_compiled_specialization_per_layout(kernel, monkeypatch):
-    """The eq. 26 kernels, the relaxation and the return map are each called
-    with one numba type whoever calls them but for the layout of the front
-    arrays: a view of the scene's columns, or a C-ordered array — no
+    """The eq. 26 kernels, the relaxation, the scans of the predicted first
+    direction and the return map are each called with one numba type
+    whoever calls them but for the layout of the front arrays: a view of
+    the scene's columns, or a C-ordered array — no
     specialization for a writeable flag, an integer width or a Fortran-ordered
     gather, each of which numba would compile anew inside a solve (half a
     second each)."""
@@ -417,8 +418,10 @@ def test_one_compiled_specialization_per_layout(kernel, monkeypatch):
             assert res.status == "completed" and res.peel_length[-1].max() > 0
     # the eq. 26 blocks of the paper's tangent, of the consistent one (into the
     # triangle), the compiled relaxation and the return map of relaxed fronts
+    # and the scans of the predicted first direction
     for kern, fronts in ((_kernels.peel_correction, (2, 3)), (_kernels.peel_into, (2, 3)),
-                         (_kernels.relax_nodes, (10, 11))):
+                         (_kernels.relax_nodes, (10, 11)), (_kernels.starting_fronts, (2, 3)),
+                         (_kernels.stretched_slack, ())):
         sigs = kern.signatures
         assert sigs
         assert len({tuple(t for i, t in enumerate(sg) if i not in fronts)
