@@ -42,3 +42,27 @@ def stalk_network(segments=1, n_arms=3, pull=(10.0, 5.0, 40.0), stalk_E=30.0):
                                 segments=segments, name=f"arm{k}")
     scene.prescribe(top, list(pull))
     return scene, top, j
+
+
+def same_path_with_and_without(monkeypatch, module, switch, count, formulation="consistent"):
+    """The 20-increment hierarchy path at 21 845 members solved with the
+    switch ``module.<switch>`` on and off: both complete, the switch acted
+    (``Stats.<count>`` summed over the increments) only when on, and the root
+    reaction and the peel lengths agree to the convergence tolerance: a
+    switch that changes how a solve gets there, not where."""
+    from skfem_peel.build import hierarchy
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    out = {}
+    for on in (True, False):
+        monkeypatch.setattr(module, switch, on)
+        seen = []
+        res = sp.solve(scene, increments=20, tension_only="slack", formulation=formulation,
+                       callback=lambda k, s, ev, st: seen.append(getattr(st, count)))
+        assert res.ok
+        out[on] = res, sum(seen)
+    (a, na), (b, nb) = out[True], out[False]
+    assert na > 0 and nb == 0
+    F = np.abs(b.axial_force[-1]).max()
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               atol=1e-6 * F)
+    np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)

@@ -11,6 +11,8 @@ from skfem_peel.build import hierarchy
 from skfem_peel.iterate import Stats, iterate
 from skfem_peel.problem import Problem, State
 
+from scenes import same_path_with_and_without
+
 
 def _hanging_junction(J):
     """A junction hanging from a prescribed root by one strip, with two
@@ -62,21 +64,8 @@ def test_foreseeing_changes_the_count_not_the_result(formulation, monkeypatch):
     """The 20-increment hierarchy path at 21 845 members with and without it:
     the same root reaction and peel lengths to the convergence tolerance,
     and the first directions did model members taut."""
-    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
-    out = {}
-    for on in (True, False):
-        monkeypatch.setattr(globalization, "ANTICIPATE", on)
-        seen = []
-        res = sp.solve(scene, increments=20, tension_only="slack", formulation=formulation,
-                       callback=lambda k, s, ev, st: seen.append(st.anticipated))
-        assert res.ok
-        out[on] = res, sum(seen)
-    (a, na), (b, nb) = out[True], out[False]
-    assert na > 0 and nb == 0
-    F = np.abs(b.axial_force[-1]).max()
-    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
-                               atol=1e-6 * F)
-    np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)
+    same_path_with_and_without(monkeypatch, globalization, "ANTICIPATE", "anticipated",
+                               formulation)
 
 
 def test_a_full_step_whose_rejection_is_certain_is_not_tried():

@@ -7,10 +7,12 @@ import numpy as np
 import pytest
 
 import skfem_peel as sp
-from skfem_peel import fast, globalization
+from skfem_peel import globalization
 from skfem_peel.build import hierarchy
 from skfem_peel.iterate import Stats, iterate
 from skfem_peel.problem import Problem, State
+
+from scenes import same_path_with_and_without
 
 EA, JB = 3.0, 0.05
 L0 = np.sqrt(5.0)
@@ -154,18 +156,4 @@ def test_predicting_changes_the_count_not_the_result(monkeypatch):
     """The 20-increment hierarchy path at 21 845 members with and without
     it: the same root reaction and peel lengths to the convergence
     tolerance, and the directions were remodelled."""
-    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
-    out = {}
-    for on in (True, False):
-        monkeypatch.setattr(globalization, "PREDICT_FRONTS", on)
-        seen = []
-        res = sp.solve(scene, increments=20, tension_only="slack", formulation="consistent",
-                       callback=lambda k, s, ev, st: seen.append(st.predicted))
-        assert res.ok
-        out[on] = res, sum(seen)
-    (a, na), (b, nb) = out[True], out[False]
-    assert na > 0 and nb == 0
-    F = np.abs(b.axial_force[-1]).max()
-    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
-                               atol=1e-6 * F)
-    np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)
+    same_path_with_and_without(monkeypatch, globalization, "PREDICT_FRONTS", "predicted")
