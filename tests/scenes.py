@@ -66,3 +66,18 @@ def same_path_with_and_without(monkeypatch, module, switch, count, formulation="
     np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
                                atol=1e-6 * F)
     np.testing.assert_allclose(a.peel_length[-1], b.peel_length[-1], atol=1e-6)
+
+
+def at_rest(model, tau=0.0, at=None):
+    """A consistent, tension-only (``"slack"``) problem of ``model``, the
+    state at rest and its positions with the prescribed DOFs at ``tau`` and
+    the nodes of ``at`` (node -> position) moved: ``(problem, state, x)``."""
+    from skfem_peel.problem import Problem, State
+    pb = Problem(model, "consistent", tension_only="slack")
+    state = State(0.0, model.X.copy(), np.zeros(model.npeel), np.zeros(model.npeel, bool),
+                  np.zeros(model.nelems, bool))
+    x = model.X.copy()
+    pb.place_prescribed(x, tau)
+    for node, pos in (at or {}).items():
+        x[:, node] = pos
+    return pb, state, x

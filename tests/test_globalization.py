@@ -9,9 +9,9 @@ import skfem_peel as sp
 from skfem_peel import globalization
 from skfem_peel.build import hierarchy
 from skfem_peel.iterate import Stats, iterate
-from skfem_peel.problem import Problem, State
+from skfem_peel.problem import State
 
-from scenes import same_path_with_and_without
+from scenes import at_rest, same_path_with_and_without
 
 
 def _hanging_junction(J):
@@ -26,13 +26,7 @@ def _hanging_junction(J):
     for d in ([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0]):
         s.add_peeling_strip(j, 2.0 * np.array(d), d, E=3.0, A=1.0, b=1.0, J=J)
     s.prescribe(root, [0.0, 0.0, 0.0])
-    m = s.compile()
-    pb = Problem(m, "consistent", tension_only="slack")
-    state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
-                  np.zeros(m.nelems, bool))
-    x = m.X.copy()
-    pb.place_prescribed(x, 0.0)
-    x[:, j] = [0.0, 0.0, 1.5]
+    pb, state, x = at_rest(s.compile(), at={j: [0.0, 0.0, 1.5]})
     it = iterate(pb, state, x, Stats())
     parent = int(np.nonzero(pb.peel_of < 0)[0][0])
     return pb, it, parent

@@ -10,9 +10,8 @@ import skfem_peel as sp
 from skfem_peel import globalization
 from skfem_peel.build import hierarchy
 from skfem_peel.iterate import Stats, iterate
-from skfem_peel.problem import Problem, State
 
-from scenes import same_path_with_and_without
+from scenes import at_rest, same_path_with_and_without
 
 EA, JB = 3.0, 0.05
 L0 = np.sqrt(5.0)
@@ -28,13 +27,7 @@ def _junction():
     s.add_strip(root, j, E=3.0, A=1.0, name="parent")
     s.add_peeling_strip(j, [2.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=EA, A=1.0, b=1.0, J=JB)
     s.prescribe(root, [0.0, 0.0, 0.0])
-    m = s.compile()
-    pb = Problem(m, "consistent", tension_only="slack")
-    state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
-                  np.zeros(m.nelems, bool))
-    x = m.X.copy()
-    pb.place_prescribed(x, 0.0)
-    x[:, j] = [-0.13, 0.05, 1.2]
+    pb, state, x = at_rest(s.compile(), at={j: [-0.13, 0.05, 1.2]})
     it = iterate(pb, state, x, Stats())
     return pb, it, j
 
@@ -114,12 +107,8 @@ def test_compiled_scans_equal_the_numpy_ones(monkeypatch):
     pytest.importorskip("numba")
     scene, info = hierarchy(4, branching=4, J=1.0 / 4 ** 5, delta=0.6)
     m = scene.compile()
-    pb = Problem(m, "consistent", tension_only="slack")
-    state = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
-                  np.zeros(m.nelems, bool))
+    pb, state, x = at_rest(m, tau=1.0)
     rng = np.random.default_rng(3)
-    x = m.X.copy()
-    pb.place_prescribed(x, 1.0)
     x.reshape(-1)[pb.free_flat] += 0.3 * rng.standard_normal(pb.free_flat.size)
     it = iterate(pb, state, x, Stats())
     slack = np.nonzero(it.ev.slack)[0]
