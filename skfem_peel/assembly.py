@@ -69,8 +69,10 @@ class Pattern:
         # index type that holds them: the pattern's build is a solve's memory peak)
         it = _index(max(n, self.nsrc) + 1)
         rd = rd.astype(it)
-        rdf = rd[:, fnodes]                                   # (3, nfn)
-        self.node_dofs = rdf                 # reduced DOFs of each free node, -1: prescribed
+        rdf = np.ascontiguousarray(rd[:, fnodes])             # (3, nfn)
+        # reduced DOFs of each free node, -1: prescribed (C-ordered whatever
+        # the DOF numbering's layout: the compiled scans take it as one type)
+        self.node_dofs = rdf
         rows = [rdf[_KI].T.ravel()]
         cols = [rdf[_KJ].T.ravel()]
         srcs = [np.arange(9 * nfn, dtype=it)]
