@@ -42,8 +42,8 @@ class Stats:
     events: list = field(default_factory=list)
 
     _COUNTS = ("iterations", "factorizations", "factor_work", "evaluations", "cuts", "shifts",
-               "corrections", "anticipated", "foreseen", "watchdog", "second_order", "predicted", "local",
-               "restarts", "cutbacks")
+               "corrections", "anticipated", "foreseen", "watchdog", "second_order",
+               "predicted", "local", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
