@@ -219,8 +219,8 @@ def starting_fronts(problem, x, l_p, quiet, du):
 
 
 def stretched_slack(problem, x, l_p, slack, step, skip=None):
-    """The scan of :func:`skfem_peel.globalization.tautening` and
-    :func:`skfem_peel.globalization.certain_rejection`, compiled: the slack
+    """The scan of ``skfem_peel.globalization._stretched_slack`` (the
+    predicted taut members, the certain rejections), compiled: the slack
     members (not ``skip``, a mask) longer than stress-free at ``x + step``
     (``step`` at the free DOFs) and their ``lambda_e`` there."""
     p = problem.pattern

@@ -57,8 +57,9 @@ from . import fast
 
 from .errors import SolveError
 from .iterate import Iterate, Settings, Stats, iterate
-from .peel import front_kinematics, phi_consistent
+from .peel import phi_consistent
 from .problem import Problem, State
+from .truss import front_rates
 
 logger = logging.getLogger(__name__)
 
@@ -78,11 +79,10 @@ ANTICIPATE = True
 FORESEE = True
 #: Whether the first direction models as moving the fronts it starts
 #: (:func:`starting_fronts`) and as taut the slack members it stretches
-#: (:func:`tautening`), recomputed up to ``PREDICT_ROUNDS`` times while at
-#: least ``PREDICT_MIN`` of them are predicted.
+#: (:func:`tautening`), recomputed up to ``PREDICT_ROUNDS`` times while any
+#: are predicted.
 PREDICT_FRONTS = True
 PREDICT_ROUNDS = 1
-PREDICT_MIN = 1
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -465,28 +465,16 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
     if dec >= 0 or -dec < 1e3 * it.noise():
         return None
     m = problem.model
-    if fast.enabled(m.nelems):                          # the slack scan, compiled
-        e, lam = fast.stretched_slack(problem, it.x, ev.l_p, ev.slack, step)
-        pe = np.take(problem.peel_of, e)
-        l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
-    else:
-        e = np.nonzero(ev.slack)[0]
-        t0, t1 = m.t[0, e], m.t[1, e]
-        d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
-        d += p.end_values(step, t1)
-        d -= p.end_values(step, t0)
-        pe = np.take(problem.peel_of, e)
-        l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
-        lam = np.sqrt(np.einsum('ij,ij->j', d, d)) / l_star   # eq. 10 at x + step
-    new = lam > 1.0
-    if not new.any():
+    e, lam = _stretched_slack(problem, it, step)          # eq. 10 at x + step
+    if e.size == 0:
         return None
-    ordinary = new & (pe < 0)
-    W = float(np.sum(0.5 * np.take(problem.EA, e[ordinary]) * l_star[ordinary]
+    ordinary = np.take(problem.peel_of, e) < 0
+    eo = e[ordinary]
+    W = float(np.sum(0.5 * np.take(problem.EA, eo) * np.take(m.l0, eo)
                      * np.log(lam[ordinary]) ** 2))
     if W <= (1.0 - SIGMA) * -dec:
         return None
-    return Proof(e[new], dec, dec + W)
+    return Proof(e, dec, dec + W)
 
 
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple:
@@ -517,7 +505,7 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
         for _ in range(PREDICT_ROUNDS):
             new, off = starting_fronts(problem, it, du)
             grip = tautening(problem, it, du, taut)
-            if new.size + grip.size < PREDICT_MIN:
+            if new.size == 0 and grip.size == 0:
                 break
             old = it.fronts, it.model_rhs
             if new.size:
@@ -537,31 +525,34 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
 
 def tautening(problem: Problem, it: Iterate, du: np.ndarray, taut) -> np.ndarray:
     """Slack members (not in ``taut``) longer than stress-free at ``x + du``."""
+    return _stretched_slack(problem, it, du, taut)[0]
+
+
+def _stretched_slack(problem: Problem, it: Iterate, step: np.ndarray, skip=None) -> tuple:
+    """The slack members of ``it`` (not in ``skip``, member indices) longer
+    than stress-free at ``x + step`` and their ``lambda_e`` there (eq. 10):
+    one pass over the slack members, no return map (compiled for large
+    models)."""
     ev = it.ev
-    if fast.enabled(problem.model.nelems):             # the same scan, compiled
-        skip = None
-        if taut is not None and len(taut):
-            skip = np.zeros(ev.slack.size, bool)
-            skip[taut] = True
-        return fast.stretched_slack(problem, it.x, ev.l_p, ev.slack, du, skip)[0]
+    if fast.enabled(problem.model.nelems):
+        mask = None
+        if skip is not None and len(skip):
+            mask = np.zeros(ev.slack.size, bool)
+            mask[skip] = True
+        return fast.stretched_slack(problem, it.x, ev.l_p, ev.slack, step, mask)
     e = np.nonzero(ev.slack)[0]
-    if taut is not None and len(taut):
-        e = e[~np.isin(e, taut)]
-    pe = np.take(problem.peel_of, e)
-    if ev.detached.any():
-        keep = pe < 0
-        keep[~keep] = ~ev.detached[pe[~keep]]
-        e, pe = e[keep], pe[keep]
-    if e.size == 0:
-        return e
+    if skip is not None and len(skip):
+        e = e[~np.isin(e, skip)]
     m, p = problem.model, problem.pattern
     assert p is not None, "a step needs free DOFs"
     t0, t1 = m.t[0, e], m.t[1, e]
     d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
-    d += p.end_values(du, t1)
-    d -= p.end_values(du, t0)
-    l_star = np.take(m.l0, e) + np.where(pe >= 0, np.take(ev.l_p, np.maximum(pe, 0)), 0.0)
-    return e[np.einsum('ij,ij->j', d, d) > l_star ** 2]
+    d += p.end_values(step, t1)
+    d -= p.end_values(step, t0)
+    l2 = np.einsum('ij,ij->j', d, d)
+    l_star = problem.l_star(ev, e)
+    keep = l2 > l_star ** 2
+    return e[keep], np.sqrt(l2[keep]) / l_star[keep]
 
 
 def starting_fronts(problem: Problem, it: Iterate, du: np.ndarray) -> tuple:
@@ -588,29 +579,18 @@ def starting_fronts(problem: Problem, it: Iterate, du: np.ndarray) -> tuple:
     if cand.size == 0:
         return cand, None
     s = np.take(problem.start_p, cand)
-    X_e, n_p = m.X_e[:, cand], m.n_p[:, cand]
-    l, n, c, l_star, lam = front_kinematics(np.take(it.x, s, axis=1), X_e, n_p,
-                                            np.take(problem.l0_p, cand),
-                                            np.take(ev.l_p, cand))
     Jb, dJb = m.adhesion.Jb_all(ev.l_p)
-    ea = np.take(problem.EA_p, cand)
-    phi, f_lam, f_c = problem.phi_fn(lam, c, ea, np.take(Jb, cand))
-    q = n_p - c * n                                     # (I - n n^T) n_p
-    dphi_dx = -f_lam / l_star * n - f_c / l * q         # (eq. 26's numerator)
+    phi, dphi_dx, dr_dlp, g = front_rates(
+        np.take(it.x, s, axis=1), m.X_e[:, cand], m.n_p[:, cand], np.take(problem.l0_p, cand),
+        np.take(ev.l_p, cand), np.take(problem.EA_p, cand), np.take(Jb, cand),
+        np.take(dJb, cand), problem.phi_fn)
     assert problem.pattern is not None, "a step needs free DOFs"
     ds = problem.pattern.end_values(du, s)
-    go = phi + np.einsum('ij,ij->j', dphi_dx, ds) > 0
-    if not go.any():
+    go = np.nonzero(phi + np.einsum('ij,ij->j', dphi_dx, ds) > 0)[0]
+    if go.size == 0:
         return cand[go], None
-    k = np.nonzero(go)[0]
-    n, q, c, l, l_star, lam, ea, phi = (a[..., k] for a in (n, q, c, l, l_star, lam, ea, phi))
-    eps = np.log(lam)
-    N = ea * eps / lam
-    dN_dlam = ea * (1.0 - eps) / lam ** 2
-    dr_dlp = -dN_dlam * (c - lam) / l_star * n - N / l * q
-    g = f_lam[k] * (c - lam) / l_star + f_c[k] * (1.0 - c ** 2) / l - np.take(dJb, cand[k])
-    f = dr_dlp * (phi / g)              # the gradient gains -(dr/dl_p) phi / g: -r this
-    return cand[k], _node_forces(problem, s[k], f)
+    # the gradient gains -(dr/dl_p) phi / g: the model's -r this
+    return cand[go], _node_forces(problem, s[go], dr_dlp[:, go] * (phi[go] / g[go]))
 
 
 def _node_forces(problem: Problem, nodes: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -271,19 +271,26 @@ def peel_tangent_correction(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, active,
         return fast.peel_correction(x_s, idx if starts is None else starts[idx], X_e, n_p,
                                     idx, l0, l_p, EA, Jb, dJb, phi_fn is phi_paper, rate)
     x_s = x_s[sl] if starts is None else np.take(x_s, starts[idx], axis=1)
-    l, n, c, l_star, lam_e = front_kinematics(x_s, X_e[sl], n_p[sl],
-                                              l0[idx], l_p[idx])
-    ea = EA[idx]
-    eps = np.log(lam_e)
-    N = ea * eps / lam_e
-    dN_dlam = ea * (1.0 - eps) / lam_e ** 2
-    _, f_lam, f_c = phi_fn(lam_e, c, ea, Jb[idx])
-    dJ = dJb[idx]
-    q = n_p[sl] - c * n                            # (I - n n^T) n_p
-    dr_dlp = -dN_dlam * (c - lam_e) / l_star * n - N / l * q
-    dphi_dx = -f_lam / l_star * n - f_c / l * q
-    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJ
+    _, dphi_dx, dr_dlp, g = front_rates(x_s, X_e[sl], n_p[sl], l0[idx], l_p[idx], EA[idx],
+                                        Jb[idx], dJb[idx], phi_fn)
     dlp_dx = -dphi_dx / g                          # eq. 26
     if rate is not None:
         rate[:] = dlp_dx.T
     return dr_dlp[:, None, :] * dlp_dx[None, :, :]
+
+
+def front_rates(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn):
+    """``phi`` and its rates of peeling members (all arrays theirs, ``x_s``
+    their junctions ``(3, m)``): ``(phi, dphi/dx_s, dr/dl_p, g)`` with ``r =
+    -N n`` the force at the junction and ``g = dphi/dl_p`` (eqs. 21,
+    23-26)."""
+    l, n, c, l_star, lam_e = front_kinematics(x_s, X_e, n_p, l0, l_p)
+    eps = np.log(lam_e)
+    N = EA * eps / lam_e
+    dN_dlam = EA * (1.0 - eps) / lam_e ** 2
+    phi, f_lam, f_c = phi_fn(lam_e, c, EA, Jb)
+    q = n_p - c * n                                # (I - n n^T) n_p
+    dr_dlp = -dN_dlam * (c - lam_e) / l_star * n - N / l * q
+    dphi_dx = -f_lam / l_star * n - f_c / l * q
+    g = f_lam * (c - lam_e) / l_star + f_c * (1.0 - c ** 2) / l - dJb   # eq. 21
+    return phi, dphi_dx, dr_dlp, g
