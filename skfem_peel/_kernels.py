@@ -401,12 +401,14 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
     and ``lambda_e`` are not stored) and the internal forces at the free
     nodes (``R[fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
     what the iteration's tests read of the state (:class:`skfem_peel.problem.Sums`:
-    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|), in the same passes.
+    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|, and with
+    ``want_energy`` the sum of ``|W|`` and ``|A|``), in the same passes.
     With ``want_energy``: the stored energy ``1/2 EA l* (ln lambda_e)^2`` of
     every member in ``W`` and the adhesion energy ``J b l_p`` of every front
     in ``A`` (:meth:`skfem_peel.problem.Problem.energy`), from the same
     logarithms."""
     s_lp = 0.0
+    s_E = 0.0
     for i in range(l_p_n.size):
         l_p[i], active[i] = l_p_n[i], False
         if not detached[i]:
@@ -419,6 +421,7 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         s_lp += l_p[i]
         if want_energy:
             A[i] = Jb[i] * l_p[i]                              # b int_0^l_p J ds, J uniform
+            s_E += abs(A[i])
         f = front_node[i]
         for c in range(3):
             x[c, f] = X_e[c, i] + l_p[i] * n_p[c, i]              # eq. 1
@@ -433,6 +436,7 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
         if want_energy:
             W[e] = 0.5 * EA[e] * ls * eps * eps                   # 0 when slack or off
+            s_E += abs(W[e])
         s_N += Ne
         s_l += le
         s_N2 += Ne * Ne
@@ -453,6 +457,7 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
         for k in range(x.shape[1]):
             m_x = max(m_x, abs(x[c, k]))
     sums[0], sums[1], sums[2], sums[3], sums[4], sums[5] = s_N, s_l, s_lp, m_N, s_N2, m_x
+    sums[6] = s_E
 
 
 @_jit

@@ -290,7 +290,7 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
     substrates, the paper's or the consistent criterion); moves the fronts in
     ``x``.  Returns ``(l_p, active, moving, (l, N, dN_dl, slack), g, sums)``:
     the arrays of a lean member state, the residual at the free DOFs (needs
-    a pattern: at least one free DOF), the six numbers of
+    a pattern: at least one free DOF), the seven numbers of
     :class:`skfem_peel.problem.Sums` and, with ``energies``, the member and
     adhesion energies ``(W, A)`` of :meth:`skfem_peel.problem.Problem.energy`
     (else None)."""
@@ -303,7 +303,7 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
     pattern = problem.pattern
     fpos = pattern.fpos
     R = np.empty((pattern.nfn, 3))
-    sums = np.empty(6)
+    sums = np.empty(7)
     W, A = (np.empty(ne), np.empty(npl)) if energies else (np.empty(0), np.empty(0))
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     u = _unsigned

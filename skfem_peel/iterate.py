@@ -2,6 +2,7 @@
 costs (:class:`Stats`), the iterate (:class:`Iterate`: a configuration with
 its residual and energies, :class:`Summary`: what a merit compares of one
 that is not kept) and the convergence test (:func:`tolerance`)."""
+import weakref
 from dataclasses import dataclass, field
 from typing import Optional
 
@@ -75,6 +76,8 @@ class Iterate:
     fronts: Optional[np.ndarray] = field(default=None, repr=False)
     #: their offset in the model's right-hand side ``-r``
     model_rhs: Optional[np.ndarray] = field(default=None, repr=False)
+    #: the last :meth:`energy_change` made: (weak reference to the other, value)
+    _change: Optional[tuple] = field(default=None, repr=False)
 
     def _energy(self) -> tuple:
         if self._energies is None:
@@ -95,14 +98,29 @@ class Iterate:
     def energy_change(self, other: "Iterate") -> float:
         """``Phi(other) - Phi(self)``, summed member by member (the
         differences are small where the totals are not); compiled for large
-        models (one compensated pass, no temporary)."""
+        models (one compensated pass, no temporary).  The last one is kept:
+        a line search asks it of the same trial twice (its test, then the
+        next step length)."""
+        last = getattr(self, "_change", None)
+        if last is not None and last[0]() is other:
+            return last[1]
         if fast.enabled(self.W.size):
-            return fast.sum_diff(self.W, other.W)[0] + fast.sum_diff(self.A, other.A)[0]
-        return float(np.sum(other.W - self.W) + np.sum(other.A - self.A))
+            d = fast.sum_diff(self.W, other.W)[0] + fast.sum_diff(self.A, other.A)[0]
+        else:
+            d = float(np.sum(other.W - self.W) + np.sum(other.A - self.A))
+        if isinstance(self, Iterate) and isinstance(other, Iterate):
+            self._change = (weakref.ref(other), d)
+        return d
 
     def noise(self) -> float:
         """Round-off level of an energy difference (computed once)."""
         if self._noise is None:
+            ev = self.ev
+            if ev is not None and ev.sums is not None and ev.energies is not None:
+                # (summed by the compiled evaluation in its passes)
+                sums = ev.sums
+                self._noise = 64 * EPS * sums.E_abs
+                return self._noise
             W, A = self.W, self.A
             if fast.enabled(W.size):      # (sum_diff's second value: sum |a|, one pass)
                 t = fast.sum_diff(W, W)[1] + fast.sum_diff(A, A)[1]

@@ -74,6 +74,7 @@ class Sums(NamedTuple):
     N_max: float        # max |N|
     N_sq: float         # sum of N^2
     x_max: float        # max |x| over the positions (fronts moved)
+    E_abs: float        # sum of |W| and |A| (where the energies were made, else 0)
 
 
 @dataclass
@@ -536,13 +537,16 @@ class Problem:
         """The tension slack ``members`` would carry once taut: what balances
         the out-of-balance force at their free ends along them (a slack
         member's own force is zero, so ``R`` there is the rest's)."""
-        m = self.model
+        m, p = self.model, self.pattern
+        members = np.asarray(members)
+        if p is None:                       # (no free DOF: no free end)
+            return np.zeros(members.size)
         n = ev.ms.unit(members)
         full = self._fully_free
-        Ns = np.where(full[m.t[0, members]],
-                      np.einsum('ij,ij->j', ev.R[:, m.t[0, members]], n), 0.0)
-        Ne = np.where(full[m.t[1, members]],
-                      -np.einsum('ij,ij->j', ev.R[:, m.t[1, members]], n), 0.0)
+        a, b = m.t[0, members], m.t[1, members]
+        # R at a fully free end is the residual there: no (3, nnodes) forces
+        Ns = np.einsum('ij,ij->j', p.end_values(ev.g, a, full[a]), n)
+        Ne = -np.einsum('ij,ij->j', p.end_values(ev.g, b, full[b]), n)
         return np.maximum(0.0, np.maximum(Ns, Ne))
 
     def gap_forces(self, ev: Evaluation, members) -> np.ndarray:

@@ -260,9 +260,16 @@ def test_fused_evaluation_matches_numpy(formulation, kernel):
     assert b.ms.lean and not a.ms.lean
     # and its sums are those of the NumPy state's arrays
     assert a.sums is None
+    # (the energies' sum of magnitudes where the energy merit needs them)
+    E_abs = (sum(np.abs(v).sum() for v in pb.energy(a)) if formulation == "consistent"
+             else 0.0)
     want = (a.ms.N.sum(), a.ms.l.sum(), a.l_p.sum(), np.abs(a.ms.N).max(),
-            (a.ms.N ** 2).sum(), np.abs(xa).max())
+            (a.ms.N ** 2).sum(), np.abs(xa).max(), E_abs)
     np.testing.assert_allclose(b.sums, want, rtol=1e-10)
+    if formulation == "consistent":   # the energy merit's noise from that sum, no pass
+        from skfem_peel.iterate import EPS, Iterate
+        it = Iterate(xb, b, b.g, b.g, 0.0, None)
+        assert it.noise() == pytest.approx(64 * EPS * E_abs, rel=1e-10)
     assert pb.force_scale(b) == pytest.approx(pb.force_scale(a), rel=1e-10)
     assert pb.roundoff_bound(xb, b) == pytest.approx(pb.roundoff_bound(xa, a), rel=1e-10)
     for name in ("l", "n", "l_star", "lambda_e", "N", "dN_dl"):
@@ -627,6 +634,10 @@ def test_energy_change_is_summed_exactly_enough(kernel):
         a = Iterate(None, None, None, None, 0.0, None, _energies=(Wa, Aa))
         b = Iterate(None, None, None, None, 0.0, None, _energies=(Wb, Ab))
         out[name] = (a.energy_change(b), a.noise())
+        # the last difference is kept for the same other iterate, not for another
+        assert a.energy_change(b) == out[name][0]
+        c = Iterate(None, None, None, None, 0.0, None, _energies=(Wa, Aa))
+        assert a.energy_change(c) == 0.0 and a.energy_change(b) == out[name][0]
     eps = np.finfo(float).eps
     assert abs(out["numba"][0] - exact) <= 4 * eps * scale
     assert abs(out["numpy"][0] - exact) <= out["numpy"][1]
