@@ -243,13 +243,11 @@ def node_sums(fp, blocks, nfn):
     return rows[:k], sums[:k]
 
 
-def add_free(x, flat, du):
-    """``x`` (3, n) with ``du`` added at the flat positions ``flat``
-    (distinct), as a new C-ordered array: the copy, then one compiled pass
-    over ``du`` (NumPy's fancy-indexed ``+=`` gathers, adds and scatters)."""
-    out = x.copy(order="C")
-    _kernels().add_at(out.reshape(-1), flat, np.ascontiguousarray(du, dtype=float))
-    return out
+def add_at(x, flat, du):
+    """``du`` added to the C-ordered ``x`` (3, n) at the flat positions
+    ``flat`` (distinct), in place: one compiled pass over ``du`` (NumPy's
+    fancy-indexed ``+=`` gathers, adds and scatters)."""
+    _kernels().add_at(x.reshape(-1), flat, np.ascontiguousarray(du, dtype=float))
 
 
 def sym_matvec(U, v):

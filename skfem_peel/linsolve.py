@@ -218,6 +218,11 @@ class LinearSolver:
         if T.symmetric:
             du = self._qd.solve(rhs)
             self._last = _exact(self._qd.solve)
+            if isinstance(self._qd, LDL) and np.all(np.isfinite(du)) \
+                    and self._positive_pivots():
+                # positive definite (its pivots, a view here): LDL^T without
+                # pivoting is backward stable, as for solve_spd: no residual pass
+                return du
         else:
             du = _nonsymmetric(self._qd.solve, T, rhs, rtol)
             if du is None:

@@ -94,7 +94,7 @@ def _relax(problem, state, it, stats, residual):
     rn = np.sqrt(np.bincount(problem.free_node, it.r ** 2,
                              minlength=problem.model.nnodes))
     hot = np.nonzero(rn > RELAX_HOT * rn.max())[0]
-    x = it.x.copy()
+    x = problem.copy_positions(it.x)
     rel = problem._relaxation
     stats.local += rel.relax(x, state.l_p, state.detached, it.ev.l_p, hot, residual=residual)
     patch = rel.moved(it.ev, x, hot, state.l_p, state.detached,
@@ -117,7 +117,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
     """First iterate of an increment: the last converged positions (Table 1)
     or the secant predictor ``x_n + v (t - t_n)``, whichever is better by the
     merit function."""
-    x = (state.x if x0 is None else x0).copy()
+    x = problem.copy_positions(state.x if x0 is None else x0)
     problem.place_prescribed(x, tau)
     it = iterate(problem, state, x, stats)
     if x0 is None and state.velocity is not None and problem.pattern is not None:
@@ -126,7 +126,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
         # evaluation less held); it is evaluated again if it is the better
         first = Summary.of(it, merit.name == "energy")
         del it
-        xp = state.x.copy(order="C")
+        xp = problem.copy_positions(state.x)
         xp.reshape(-1)[problem.free_flat] += state.velocity * (tau - state.tau)
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
@@ -134,7 +134,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
             it = itp
         else:
             del itp
-            it = iterate(problem, state, x.copy(), stats)    # (x is read-only now)
+            it = iterate(problem, state, problem.copy_positions(x), stats)   # (x: read-only)
     if not it.finite():
         raise SolveError("non-finite state at the start of the increment", status="nan")
     return it

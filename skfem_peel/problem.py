@@ -22,6 +22,7 @@ whose minimum over ``l_p`` at fixed junctions is the return map: the reduced
 potential ``Phi(x) = min_lp Pi`` has the residual as its gradient and the
 consistent tangent (eqs. 23-26) as its Hessian.
 """
+import sys
 import weakref
 from dataclasses import InitVar, dataclass, field
 from typing import Any, NamedTuple, Optional
@@ -35,6 +36,21 @@ from .truss import (Geometry, MemberState, frozen, internal_forces, member_block
 from .linsolve import LinearSolver
 from .model import index_run
 from .peel import criterion, phi_consistent, return_map
+
+#: Position arrays a :class:`Problem` keeps for reuse (:meth:`Problem.copy_positions`).
+POSITION_POOL = 4
+
+
+def _free_count() -> int:
+    """The reference count of an array that only a list refers to, as
+    :meth:`Problem.copy_positions` reads it (0 where there is none to read)."""
+    if not hasattr(sys, "getrefcount"):
+        return 0
+    probe = [np.empty(1)]
+    return sys.getrefcount(probe[0])
+
+
+_FREE_COUNT = _free_count()
 
 EPS = float(np.finfo(float).eps)
 #: Whether a trial's return map starts from the peel lengths linearized by
@@ -201,6 +217,7 @@ class Problem:
         self.finite_bond = bool(np.any(np.isfinite(m.bonded)))
         self._D: Optional[np.ndarray] = None
         self._EA_l0: Optional[float] = None         # ||EA / l0||, on first use
+        self._positions: list = []                   # recycled position arrays
         # "below the substrate" beyond the scene's geometric tolerance
         size = max(1.0, float(np.max(np.abs(m.X - m.substrate_point[:, None]))))
         self.geom_tol = getattr(m.scene, "tol", 1e-9) * size
@@ -585,12 +602,35 @@ class Problem:
                                                + m.prescribed_values(tau))
 
     def add_free(self, x: np.ndarray, du: np.ndarray) -> np.ndarray:
-        """``x`` with the free-DOF correction ``du`` added (a new array)."""
+        """``x`` with the free-DOF correction ``du`` added (a new array, or
+        a recycled one, :meth:`copy_positions`)."""
+        xt = self.copy_positions(x)                 # (C-ordered: reshape is a view)
         if fast.enabled(self.model.nelems):
-            return fast.add_free(x, self.free_flat, du)
-        xt = x.copy(order="C")                      # (so that reshape is a view)
-        xt.reshape(-1)[self.free_flat] += du
+            fast.add_at(xt, self.free_flat, du)
+        else:
+            xt.reshape(-1)[self.free_flat] += du
         return xt
+
+    def copy_positions(self, x: np.ndarray) -> np.ndarray:
+        """A C-ordered copy of the positions ``x`` (3, nnodes), made in an
+        array of an earlier copy that nothing refers to any more where there
+        is one (up to :data:`POSITION_POOL` are kept): a trial's positions
+        then reuse memory already mapped, not new pages to be faulted in and
+        zeroed (arrays above glibc's largest mmap threshold, 32 MB, 1.4 M
+        nodes, are mapped afresh each time).  An array is free when only the
+        pool refers to it: no iterate, evaluation or view of it is alive
+        (CPython's reference count; elsewhere no array is recycled)."""
+        pool = self._positions
+        for i in range(len(pool)):
+            if sys.getrefcount(pool[i]) <= _FREE_COUNT:
+                b = pool[i]
+                b.flags.writeable = True            # (an evaluation froze it; no one reads it now)
+                np.copyto(b, x)
+                return b
+        b = np.array(x, dtype=float, order="C")
+        if _FREE_COUNT and len(pool) < POSITION_POOL and b.shape == (3, self.model.nnodes):
+            pool.append(b)
+        return b
 
     # -- scales of the convergence test ---------------------------------------
     def force_scale(self, ev: Evaluation) -> float:

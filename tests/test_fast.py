@@ -505,6 +505,43 @@ def test_add_free_agrees(kernel):
     np.testing.assert_array_equal(out["numpy"], want)
 
 
+def test_positions_are_recycled_only_when_free():
+    """``Problem.copy_positions`` reuses the array of an earlier copy only
+    once nothing refers to it (an iterate, an evaluation's frozen positions,
+    a view), makes it writable again, and gives the same values as a copy;
+    a solve with the pool takes the same path as without."""
+    import skfem_peel.problem as P
+    if not P._FREE_COUNT:
+        pytest.skip("no reference counts to read (not CPython)")
+    from skfem_peel.truss import frozen
+    m = sp.build.hierarchy(3, branching=3, J=0.003)[0].compile()
+    pb = P.Problem(m, "consistent", "slack")
+    x = m.X + 0.1
+    a = pb.copy_positions(x)
+    np.testing.assert_array_equal(a, x)
+    view = frozen(a)[:, :2]                 # (an evaluation freezes it)
+    b = pb.copy_positions(x)
+    assert b is not a                       # a is held (by a and its view)
+    del a
+    assert pb.copy_positions(x) is not view.base       # its view still holds it
+    ida = id(view.base)
+    del view
+    c = pb.copy_positions(x + 1.0)
+    assert id(c) == ida and c.flags.writeable          # recycled, writable again
+    np.testing.assert_array_equal(c, x + 1.0)
+    del b, c
+    runs = {}
+    for pool in (0, P.POSITION_POOL):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(P, "POSITION_POOL", pool)
+            r = sp.solve(sp.build.hierarchy(4, branching=3, J=0.003)[0].compile(),
+                         increments=6, tension_only="slack", formulation="consistent")
+        assert r.status == "completed"
+        runs[pool] = r
+    np.testing.assert_array_equal(runs[0].reactions[-1], runs[P.POSITION_POOL].reactions[-1])
+    assert runs[0].newton_iterations == runs[P.POSITION_POOL].newton_iterations
+
+
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
 @pytest.mark.parametrize("backend", ["qdldl", "superlu"])
 @pytest.mark.parametrize("name", ["numpy", "numba"])

@@ -131,3 +131,25 @@ def test_linear_solver_refactors_a_remodel_in_part(tangent):
     lin.solve_spd(K, rhs)                        # not the last factored (S was)
     assert lin.partial == 1 and lin._qd.rows_last == lin._qd.n
     assert lin.work - w == 1.0
+
+
+def test_positive_definite_solve_needs_no_residual_pass(tangent, monkeypatch):
+    """``LinearSolver.solve`` of a symmetric tangent whose compiled LDL^T has
+    positive pivots takes the answer without the residual's matrix-vector
+    product (backward stable, as ``solve_spd``): the product is not called,
+    and the answer is SuperLU's; an indefinite one is still checked."""
+    from skfem_peel.assembly import Tangent
+    from skfem_peel.linsolve import LinearSolver
+    pb, x, ev, K = tangent
+    lin = pb.linear
+    rhs = np.random.default_rng(4).normal(size=K.shape[0])
+    calls = []
+    matmul = Tangent.__matmul__
+    monkeypatch.setattr(Tangent, "__matmul__", lambda T, v: calls.append(1) or matmul(T, v))
+    du = lin.solve(K, rhs)
+    assert calls == [] and np.all(lin._qd.pivots() > 0)
+    want = LinearSolver("superlu").solve(K, rhs)
+    np.testing.assert_allclose(du, want, rtol=1e-7, atol=1e-9 * np.abs(want).max())
+    S = K.shifted(-2.0 * np.abs(K.diagonal()).max() * np.ones(K.shape[0]))  # indefinite
+    lin.solve(S, rhs)
+    assert calls                                  # its answer was checked
