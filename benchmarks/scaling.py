@@ -100,6 +100,8 @@ def _touch_kernels(sc):
     lin = pc.linear
     lin.solve_spd(K, np.ones(pc.free.size))
     lin.solve_spd(K.add_member_blocks(np.arange(2), np.ones((2, 9))), np.ones(pc.free.size))
+    # the tangent's product (the residual check of a solve the pivots do not settle)
+    K @ np.ones(pc.free.size)
     # the eq. 26 blocks of the local relaxation (gathered, C-ordered front arrays)
     from skfem_peel.truss import peel_tangent_correction
     mv = np.nonzero(it.ev.moving)[0]
