@@ -118,8 +118,7 @@ class Iterate:
             ev = self.ev
             if ev is not None and ev.sums is not None and ev.energies is not None:
                 # (summed by the compiled evaluation in its passes)
-                sums = ev.sums
-                self._noise = 64 * EPS * sums.E_abs
+                self._noise = 64 * EPS * ev.sums.E_abs
                 return self._noise
             W, A = self.W, self.A
             if fast.enabled(W.size):      # (sum_diff's second value: sum |a|, one pass)

@@ -126,8 +126,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
         # evaluation less held); it is evaluated again if it is the better
         first = Summary.of(it, merit.name == "energy")
         del it
-        xp = problem.copy_positions(state.x)
-        xp.reshape(-1)[problem.free_flat] += state.velocity * (tau - state.tau)
+        xp = problem.add_free(state.x, state.velocity * (tau - state.tau))
         problem.place_prescribed(xp, tau)
         itp = iterate(problem, state, xp, stats)
         if itp.finite() and (not first.finite() or merit.better(first, itp)):
