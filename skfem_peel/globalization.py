@@ -83,6 +83,10 @@ FORESEE = True
 #: are predicted.
 PREDICT_FRONTS = True
 PREDICT_ROUNDS = 1
+#: Then, up to ``STOP_ROUNDS`` times, the moving fronts the direction stops
+#: (:func:`stopping_fronts`) are modelled held at their bound and the
+#: direction recomputed (energy merit).
+STOP_ROUNDS = 2
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -258,7 +262,8 @@ def _model(problem: Problem, it: Iterate, taut):
     """Tangent and right-hand side of the Newton system at ``it``: nodes on
     the substrate held there; ``taut`` slack members modelled as taut springs
     with their gap, ``1/2 k (t + a.du)^2`` with ``t = l - l* < 0``."""
-    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut, it.fronts), it.on)
+    K = problem.hold_on_substrate(problem.tangent(it.x, it.ev, taut, it.fronts,
+                                                        it.stopped), it.on)
     rhs = -it.r
     if it.model_rhs is not None:
         rhs = rhs + it.model_rhs
@@ -477,7 +482,8 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
     return Proof(e, dec, dec + W)
 
 
-def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple:
+def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,
+                    l_p_n: Optional[np.ndarray] = None) -> tuple:
     """The Newton direction of a step and the slack members it models as
     taut: those of :func:`unheld_slack` (with :data:`ANTICIPATE`), unless
     modelling them so gives no descent direction of the energy.  With
@@ -485,8 +491,12 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
     (:func:`starting_fronts`) are modelled moving and the slack members it
     stretches (:func:`tautening`) taut, and the direction is recomputed, up
     to :data:`PREDICT_ROUNDS` times (only adding: it cannot cycle), as long
-    as it is a descent direction.  The fronts are kept on the iterate
-    (``it.fronts``, ``it.model_rhs``) for the remodels of its line search."""
+    as it is a descent direction; then (``l_p_n`` given, the bound of the
+    return map) the moving fronts it takes below their bound
+    (:func:`stopping_fronts`) are modelled stopped, up to
+    :data:`STOP_ROUNDS` times on the same terms.  The fronts are kept on the
+    iterate (``it.fronts``, ``it.stopped``, ``it.model_rhs``) for the
+    remodels of its line search."""
     unheld = unheld_slack(problem, it) if ANTICIPATE else np.zeros(0, np.int64)
     taut: Optional[np.ndarray] = None
     du = None
@@ -501,25 +511,43 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats) -> tuple
             du = None
     if du is None:
         du = merit.direction(problem, it, stats)
-    if PREDICT_FRONTS and merit.name == "energy":
-        for _ in range(PREDICT_ROUNDS):
-            new, off = starting_fronts(problem, it, du)
-            grip = tautening(problem, it, du, taut)
-            if new.size == 0 and grip.size == 0:
-                break
-            old = it.fronts, it.model_rhs
-            if new.size:
-                it.fronts = new if old[0] is None else np.union1d(old[0], new)
-                it.model_rhs = off if old[1] is None else old[1] + off
-            taut1 = grip if taut is None else np.union1d(taut, grip)
-            du1 = merit.direction(problem, it, stats, taut1)
-            if float(it.g @ du1) >= 0:
-                it.fronts, it.model_rhs = old
-                break
-            stats.predicted += 1
-            logger.debug("%d fronts the step starts modelled moving, %d slack members it "
-                         "makes taut modelled taut; direction recomputed", new.size, grip.size)
-            du, taut = du1, taut1
+    if not (PREDICT_FRONTS and merit.name == "energy"):
+        return du, taut
+    for _ in range(PREDICT_ROUNDS):
+        new, off = starting_fronts(problem, it, du)
+        grip = tautening(problem, it, du, taut)
+        if new.size == 0 and grip.size == 0:
+            break
+        old = it.fronts, it.model_rhs
+        if new.size:
+            it.fronts = new if old[0] is None else np.union1d(old[0], new)
+            it.model_rhs = off if old[1] is None else old[1] + off
+        taut1 = grip if taut is None else np.union1d(taut, grip)
+        du1 = merit.direction(problem, it, stats, taut1)
+        if float(it.g @ du1) >= 0:
+            it.fronts, it.model_rhs = old
+            break
+        stats.predicted += 1
+        logger.debug("%d fronts the step starts modelled moving, %d slack members it "
+                     "makes taut modelled taut; direction recomputed", new.size, grip.size)
+        du, taut = du1, taut1
+    if l_p_n is None:
+        return du, taut
+    for _ in range(STOP_ROUNDS):
+        new, off = stopping_fronts(problem, it, du, l_p_n)
+        if new.size == 0:
+            break
+        old = it.stopped, it.model_rhs
+        it.stopped = new if old[0] is None else np.union1d(old[0], new)
+        it.model_rhs = off if old[1] is None else old[1] + off
+        du1 = merit.direction(problem, it, stats, taut)
+        if float(it.g @ du1) >= 0:
+            it.stopped, it.model_rhs = old
+            break
+        stats.stopped += 1
+        logger.debug("%d fronts the step stops modelled held at l_p_n; direction "
+                     "recomputed", new.size)
+        du = du1
     return du, taut
 
 
@@ -591,6 +619,47 @@ def starting_fronts(problem: Problem, it: Iterate, du: np.ndarray) -> tuple:
         return cand[go], None
     # the gradient gains -(dr/dl_p) phi / g: the model's -r this
     return cand[go], _node_forces(problem, s[go], dr_dlp[:, go] * (phi[go] / g[go]))
+
+
+def stopping_fronts(problem: Problem, it: Iterate, du: np.ndarray,
+                    l_p_n: np.ndarray) -> tuple:
+    """Fronts that move in ``it`` (and are not yet modelled stopped) whose
+    peel length the step ``du`` takes below the return map's bound
+    ``l_p_n`` at first order (eq. 26's rate ``dl_p/dx_s`` of the tangent
+    just formed, :meth:`Problem.warm_start`); and the residual offset of
+    modelling them held at the bound (a free-DOF vector).
+
+    The converse of :func:`starting_fronts`: in the potential a front's
+    ``l_p`` is bounded below by ``l_p_n``, and a moving front's model
+    (eq. 26) lets it heal through that bound, where the energy's curvature
+    jumps back to the stuck strip's.  Modelled stopped, its junction keeps
+    the strip's axial stiffness (no eq. 26 term) and the gradient gains
+    ``(dr/dl_p) (l_p_n - l_p)``: the force of the strip with its front moved
+    back to the bound."""
+    ev = it.ev
+    mov = ev.moving & ~ev.detached
+    if it.stopped is not None:
+        mov[it.stopped] = False
+    if not mov.any():
+        return np.zeros(0, np.int64), None
+    lp = problem.warm_start(ev, du)
+    k = np.nonzero(mov & (lp < l_p_n))[0]
+    if k.size == 0:
+        return k, None
+    return k, _stop_offset(problem, it, k, l_p_n)
+
+
+def _stop_offset(problem: Problem, it: Iterate, k: np.ndarray, l_p_n: np.ndarray):
+    """The offset in the model's ``-r`` of the fronts ``k`` (moving in ``it``)
+    held at their bound: ``-(dr/dl_p) (l_p_n - l_p)``."""
+    m, ev = problem.model, it.ev
+    s = np.take(problem.start_p, k)
+    Jb, dJb = m.adhesion.Jb_all(ev.l_p)
+    _, _, dr_dlp, _ = front_rates(
+        np.take(it.x, s, axis=1), m.X_e[:, k], m.n_p[:, k], np.take(problem.l0_p, k),
+        np.take(ev.l_p, k), np.take(problem.EA_p, k), np.take(Jb, k), np.take(dJb, k),
+        problem.phi_fn)
+    return _node_forces(problem, s, dr_dlp * (np.take(ev.l_p, k) - np.take(l_p_n, k)))
 
 
 def _node_forces(problem: Problem, nodes: np.ndarray, f: np.ndarray) -> np.ndarray:

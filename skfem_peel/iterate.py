@@ -36,6 +36,7 @@ class Stats:
     watchdog: int = 0            # rejected full steps given a Newton step of grace
     second_order: int = 0        # second-order corrections tried
     predicted: int = 0           # directions recomputed with fronts predicted to start
+    stopped: int = 0             # directions recomputed with fronts predicted to stop
     local: int = 0               # member evaluations of local relaxations
     restarts: int = 0            # paper: restarted from the consistent solution
     cutbacks: int = 0            # increment halvings
@@ -44,7 +45,7 @@ class Stats:
 
     _COUNTS = ("iterations", "factorizations", "factor_work", "evaluations", "cuts", "shifts",
                "corrections", "anticipated", "foreseen", "watchdog", "second_order",
-               "predicted", "local", "restarts", "cutbacks")
+               "predicted", "stopped", "local", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""
@@ -74,7 +75,9 @@ class Iterate:
     _noise: Optional[float] = field(default=None, repr=False)
     #: fronts not moving in ``ev`` that its Newton model has moving (predicted to start)
     fronts: Optional[np.ndarray] = field(default=None, repr=False)
-    #: their offset in the model's right-hand side ``-r``
+    #: fronts moving in ``ev`` that its Newton model holds at ``l_p_n`` (predicted to stop)
+    stopped: Optional[np.ndarray] = field(default=None, repr=False)
+    #: the offset of both in the model's right-hand side ``-r``
     model_rhs: Optional[np.ndarray] = field(default=None, repr=False)
     #: the last :meth:`energy_change` made: (weak reference to the other, value)
     _change: Optional[tuple] = field(default=None, repr=False)

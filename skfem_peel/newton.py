@@ -188,7 +188,7 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
                 and it.norm > 0.5 * stats.residuals[-1 - patience]):
             raise SolveError(f"no progress in {patience} iterations (residual "
                              f"{it.norm:.3e})", status="diverged")
-        du, taut = first_direction(problem, it, merit, stats)
+        du, taut = first_direction(problem, it, merit, stats, state.l_p)
         cuts = stats.cuts
         try:
             it = line_search(problem, state, it, du, merit, cfg, stats, taut=taut)

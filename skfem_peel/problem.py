@@ -182,7 +182,8 @@ class Problem:
         # its evaluation, fronts, rates)
         self._rate: Optional[tuple] = None
         # the last tangent, for a remodel of the same iterate (:meth:`tangent`):
-        # (weak references to its evaluation and positions, its taut members, it)
+        # (weak references to its evaluation and positions, its taut members, it,
+        # its fronts modelled moving, its fronts modelled stopped)
         self._last: Optional[tuple] = None
         self.slack = tension_only == "slack"
         self.EA = m.E * m.A
@@ -389,33 +390,39 @@ class Problem:
         blocks = self.c_kappa[on][None, None, :] * (nrm[:, None] * nrm[None, :])[:, :, None]
         return K.with_node_blocks(self.c_nodes[on], blocks)
 
-    def tangent(self, x: np.ndarray, ev: Evaluation, taut=None, fronts=None) -> Tangent:
+    def tangent(self, x: np.ndarray, ev: Evaluation, taut=None, fronts=None,
+                stopped=None) -> Tangent:
         """Reduced tangent ``K_ff`` (eqs. 23-26; symmetric but for moving
         fronts under the paper's criterion).  ``taut`` (member indices) are
         slack members modelled as taut: their axial stiffness ``EA / l*`` and
         the geometric stiffness of the force they are to carry
         (:meth:`anticipated_force`).  ``fronts`` (peeling strip indices) are
         fronts that do not move in ``ev`` modelled as moving (eq. 26 at their
-        junctions: the step is expected to start them).  Called again for
-        the same evaluation and positions with more members taut or more
-        fronts moving (the remodels of a step), it changes the last tangent
+        junctions: the step is expected to start them); ``stopped`` are
+        fronts that move in ``ev`` modelled as held at their bound (no eq. 26
+        term: the step is expected to stop them).  Called again for the same
+        evaluation and positions with more members taut, more fronts moving
+        or more stopped (the remodels of a step), it changes the last tangent
         *in place* at those members: what held the last one holds this one (a
         factorization of it can be updated in part, :attr:`Tangent.pending`)."""
         none = np.zeros(0, np.int64)
         taut = none if taut is None else np.asarray(taut)
         fronts = none if fronts is None else np.asarray(fronts)
+        stopped = none if stopped is None else np.asarray(stopped)
         last = self._last
         if TAUT_UPDATE and last is not None and last[0]() is ev and last[1]() is x \
-                and np.all(np.isin(last[2], taut)) and np.all(np.isin(last[4], fronts)):
-            # the same iterate with more members taut or fronts moving: only
-            # their blocks change (eq. 26's rates of the others stay), in the
-            # last tangent itself
+                and np.all(np.isin(last[2], taut)) and np.all(np.isin(last[4], fronts)) \
+                and np.all(np.isin(last[5], stopped)):
+            # the same iterate with more members taut or fronts moving or
+            # stopped: only their blocks change (eq. 26's rates of the others
+            # stay), in the last tangent itself
             K = self._with_taut(ev, last[3], np.setdiff1d(taut, last[2]))
             K = self._with_fronts(x, ev, K, np.setdiff1d(fronts, last[4]))
-            self._last = (last[0], last[1], taut, K, fronts)
+            K = self._with_fronts(x, ev, K, np.setdiff1d(stopped, last[5]), sign=-1.0)
+            self._last = (last[0], last[1], taut, K, fronts, stopped)
             return K
-        K = self._assemble(x, ev, taut, fronts)
-        self._last = (weakref.ref(ev), weakref.ref(x), taut, K, fronts)
+        K = self._assemble(x, ev, taut, fronts, stopped)
+        self._last = (weakref.ref(ev), weakref.ref(x), taut, K, fronts, stopped)
         return K
 
     def forget_tangent(self) -> None:
@@ -448,10 +455,11 @@ class Problem:
         return K.add_member_blocks(members, (new - old).reshape(9, -1).T)
 
     def _with_fronts(self, x: np.ndarray, ev: Evaluation, K: Tangent,
-                     fronts: np.ndarray) -> Tangent:
+                     fronts: np.ndarray, sign: float = 1.0) -> Tangent:
         """``K`` (in place) with the ``fronts`` (not moving in ``ev``) modelled
         as moving: their eq. 26 blocks at their junctions (consistent
-        criterion: symmetric)."""
+        criterion: symmetric) added; with ``sign = -1``, the ``fronts``
+        (moving in ``ev``) modelled as stopped: those blocks taken away."""
         if fronts.size == 0:
             return K
         m = self.model
@@ -459,10 +467,11 @@ class Problem:
         blocks = peel_tangent_correction(x, m.X_e, m.n_p, self.l0_p, ev.l_p, self.EA_p, Jb,
                                          dJb, self.phi_fn, fronts,
                                          compiled=fast.enabled(m.nelems), starts=self.start_p)
-        return K.add_node_blocks(self.start_p[fronts], blocks)
+        return K.add_node_blocks(self.start_p[fronts], blocks if sign > 0 else -blocks)
 
     def _assemble(self, x: np.ndarray, ev: Evaluation, taut: np.ndarray,
-                  fronts: Optional[np.ndarray] = None) -> Tangent:
+                  fronts: Optional[np.ndarray] = None,
+                  stopped: Optional[np.ndarray] = None) -> Tangent:
         m = self.model
         ms = ev.ms
         if len(taut):
@@ -473,6 +482,8 @@ class Problem:
         idx = np.nonzero(ev.moving)[0]
         if fronts is not None and fronts.size:
             idx = np.union1d(idx, fronts)
+        if stopped is not None and stopped.size:
+            idx = np.setdiff1d(idx, stopped)
         assert self.pattern is not None, "no free DOF: nothing to assemble"
         if idx.size:
             # (whole arrays: the compiled kernel reads the moving fronts' entries in place)

@@ -1,8 +1,9 @@
 """Fronts the Newton step starts, modelled moving in its first direction
-(:func:`skfem_peel.globalization.starting_fronts`): the quadratic model of
-the incremental potential minimized over the peel length, checked against
-finite differences of the potential; it changes how a solve gets there,
-not where."""
+(:func:`skfem_peel.globalization.starting_fronts`), and fronts it stops,
+modelled held at their bound (:func:`skfem_peel.globalization.stopping_fronts`):
+the quadratic model of the incremental potential minimized over the peel
+length or held at the bound, checked against finite differences of the
+potential; both change how a solve gets there, not where."""
 import numpy as np
 import pytest
 
@@ -17,17 +18,17 @@ EA, JB = 3.0, 0.05
 L0 = np.sqrt(5.0)
 
 
-def _junction():
+def _junction(at=(-0.13, 0.05, 1.2)):
     """A free junction hung from a prescribed root by a strip, with one
-    peeling leaf; the junction placed so that the leaf is stretched just
-    short of peeling (phi < 0: the front does not move)."""
+    peeling leaf; the junction placed ``at`` (by default so that the leaf is
+    stretched just short of peeling: phi < 0, the front does not move)."""
     s = sp.Scene()
     root = s.add_node([0.0, 0.0, 4.0], name="root")
     j = s.add_node([0.0, 0.0, 1.0], name="j")
     s.add_strip(root, j, E=3.0, A=1.0, name="parent")
     s.add_peeling_strip(j, [2.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=EA, A=1.0, b=1.0, J=JB)
     s.prescribe(root, [0.0, 0.0, 0.0])
-    pb, state, x = at_rest(s.compile(), at={j: [-0.13, 0.05, 1.2]})
+    pb, state, x = at_rest(s.compile(), at={j: list(at)})
     it = iterate(pb, state, x, Stats())
     return pb, it, j
 
@@ -98,6 +99,50 @@ def test_a_started_front_is_the_quadratic_model_minimized_over_its_peel_length()
     assert globalization.starting_fronts(pb, it, du)[0].size == 0
 
 
+def test_a_stopped_front_is_the_quadratic_model_held_at_its_bound():
+    """Pulled far, the junction peels the leaf (the front moves, l_p > 0 =
+    l_p_n); pushed back towards the front, eq. 26's rate heals it through
+    its bound at first order: the front is predicted to stop.  Its model is
+    the quadratic Taylor model of the potential in (x_s, l_p) at
+    ``l_p = l_p_n``: the gradient gains ``H_xp (l_p_n - l_p)`` (minus that in
+    the model's right-hand side) and the junction's block loses eq. 26's
+    ``-H_xp H_px / H_pp``, both against finite differences."""
+    pb, it, j = _junction(at=(-0.6, 0.05, 1.6))
+    front = 0
+    l_p = it.ev.l_p[front]
+    assert it.ev.moving[front] and l_p > 0.01
+    dofs = [k for k in range(pb.free_flat.size) if pb.free_node[k] == j]
+    K0 = pb.tangent(it.x, it.ev)                        # (the rates of eq. 26)
+    K0d = K0.full.toarray()[np.ix_(dofs, dofs)]
+    towards = np.array([2.0 + l_p, 0.0, 0.0]) - it.x[:, j]
+    du = np.zeros(pb.free_flat.size)
+    du[dofs] = 0.2 * towards                            # the leaf relaxed
+    l_p_n = np.zeros(1)
+    new, off = globalization.stopping_fronts(pb, it, du, l_p_n)
+    np.testing.assert_array_equal(new, [front])
+
+    g, H = _derivatives(it.x[:, j], l_p)
+    np.testing.assert_allclose(g[3], 0.0, atol=1e-7)   # a moving front: phi = 0
+    np.testing.assert_allclose(off[dofs], -H[:3, 3] * (0.0 - l_p), rtol=1e-5, atol=1e-9)
+    K1 = pb.tangent(it.x, it.ev, stopped=new)           # in place, on the tangent made
+    assert K1 is K0
+    np.testing.assert_allclose(K1.full.toarray()[np.ix_(dofs, dofs)] - K0d,
+                               np.outer(H[:3, 3], H[3, :3]) / H[3, 3], rtol=1e-5, atol=1e-7)
+    # the same assembled afresh: the front left out of eq. 26
+    K1d = K1.full.toarray()[np.ix_(dofs, dofs)]
+    pb.forget_tangent()
+    np.testing.assert_allclose(pb.tangent(it.x, it.ev, stopped=new).full.toarray()[
+        np.ix_(dofs, dofs)], K1d, rtol=1e-12, atol=1e-14)
+    # a modelled-stopped front is not predicted again; pulled on, none stops
+    it.stopped = new
+    assert globalization.stopping_fronts(pb, it, du, l_p_n)[0].size == 0
+    it.stopped = None
+    pb.forget_tangent()
+    pb.tangent(it.x, it.ev)
+    du[dofs] = -0.2 * towards
+    assert globalization.stopping_fronts(pb, it, du, l_p_n)[0].size == 0
+
+
 def test_compiled_scans_equal_the_numpy_ones(monkeypatch):
     """A hierarchy at the onset of peeling, its junctions shaken so that
     some members are slack, and a step that pulls its root: the compiled
@@ -146,3 +191,8 @@ def test_predicting_changes_the_count_not_the_result(monkeypatch):
     it: the same root reaction and peel lengths to the convergence
     tolerance, and the directions were remodelled."""
     same_path_with_and_without(monkeypatch, globalization, "PREDICT_FRONTS", "predicted")
+
+
+def test_stopping_changes_the_count_not_the_result(monkeypatch):
+    """The same with the fronts the step stops modelled held (STOP_ROUNDS 0)."""
+    same_path_with_and_without(monkeypatch, globalization, "STOP_ROUNDS", "stopped")
