@@ -84,7 +84,8 @@ def section(res):
            "below the substrate; a run stopped with status `substrate` naming the node "
            "driven through the substrate counts as correct.  The current solver runs "
            "the staple pins with `substrate=\"contact\"` (the baseline has no such "
-           "option).  Newton iterations include cut-back attempts.", ""]
+           "option).  Newton iterations include cut-back attempts."
+           + (" " + res["robustness_note"] if res.get("robustness_note") else ""), ""]
     oc, gc = _table(cur)
     _, gb = _table(base)
     tot = lambda rows: (sum(r["result"]["correct"] for r in rows), len(rows))   # noqa: E731
