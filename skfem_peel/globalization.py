@@ -35,7 +35,10 @@ members it stretches (:func:`tautening`) are modelled taut with their gap;
 the direction is recomputed with them (the tangent changed in place, its
 factorization redone in part) and tested again, up to
 :data:`PREDICT_ROUNDS` times.  This takes a wave of front releases into the
-step that causes it instead of the next one.
+step that causes it instead of the next one.  Then the converse: the moving
+fronts whose peel length the direction takes below the return map's bound
+(:func:`stopping_fronts`) are modelled held there, up to
+:data:`STOP_ROUNDS` times.
 
 Often a trial needs no evaluation to be rejected: the energy is convex and
 a slack member has none, so the energy of the members a step makes taut is a
