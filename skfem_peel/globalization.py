@@ -516,41 +516,44 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,
         du = merit.direction(problem, it, stats)
     if not (PREDICT_FRONTS and merit.name == "energy"):
         return du, taut
-    for _ in range(PREDICT_ROUNDS):
-        new, off = starting_fronts(problem, it, du)
-        grip = tautening(problem, it, du, taut)
+    du, taut = _predicted(
+        problem, it, merit, stats, du, taut, PREDICT_ROUNDS, "fronts", "predicted",
+        lambda du, taut: (*starting_fronts(problem, it, du), tautening(problem, it, du, taut)),
+        "%d fronts the step starts modelled moving, %d slack members it makes taut "
+        "modelled taut; direction recomputed")
+    if l_p_n is None:
+        return du, taut
+    none = np.zeros(0, np.int64)
+    return _predicted(
+        problem, it, merit, stats, du, taut, STOP_ROUNDS, "stopped", "stopped",
+        lambda du, taut: (*stopping_fronts(problem, it, du, l_p_n), none),
+        "%d fronts the step stops modelled held at l_p_n (%d members made taut); "
+        "direction recomputed")
+
+
+def _predicted(problem, it, merit, stats, du, taut, rounds, name, counter, predict, what):
+    """Up to ``rounds`` times: the fronts ``predict(du, taut)`` names are
+    added to the iterate's model (``it.<name>``, their offset to
+    ``it.model_rhs``) and the slack members it names modelled taut, the
+    direction is recomputed, and kept (counted in ``stats.<counter>``) if it
+    still descends; else the model is restored and the last is kept."""
+    for _ in range(rounds):
+        new, off, grip = predict(du, taut)
         if new.size == 0 and grip.size == 0:
             break
-        old = it.fronts, it.model_rhs
+        old = getattr(it, name), it.model_rhs
         if new.size:
-            it.fronts = new if old[0] is None else np.union1d(old[0], new)
+            setattr(it, name, new if old[0] is None else np.union1d(old[0], new))
             it.model_rhs = off if old[1] is None else old[1] + off
         taut1 = grip if taut is None else np.union1d(taut, grip)
         du1 = merit.direction(problem, it, stats, taut1)
         if float(it.g @ du1) >= 0:
-            it.fronts, it.model_rhs = old
+            setattr(it, name, old[0])
+            it.model_rhs = old[1]
             break
-        stats.predicted += 1
-        logger.debug("%d fronts the step starts modelled moving, %d slack members it "
-                     "makes taut modelled taut; direction recomputed", new.size, grip.size)
+        setattr(stats, counter, getattr(stats, counter) + 1)
+        logger.debug(what, new.size, grip.size)
         du, taut = du1, taut1
-    if l_p_n is None:
-        return du, taut
-    for _ in range(STOP_ROUNDS):
-        new, off = stopping_fronts(problem, it, du, l_p_n)
-        if new.size == 0:
-            break
-        old = it.stopped, it.model_rhs
-        it.stopped = new if old[0] is None else np.union1d(old[0], new)
-        it.model_rhs = off if old[1] is None else old[1] + off
-        du1 = merit.direction(problem, it, stats, taut)
-        if float(it.g @ du1) >= 0:
-            it.stopped, it.model_rhs = old
-            break
-        stats.stopped += 1
-        logger.debug("%d fronts the step stops modelled held at l_p_n; direction "
-                     "recomputed", new.size)
-        du = du1
     return du, taut
 
 
