@@ -519,16 +519,14 @@ def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,
     du, taut = _predicted(
         problem, it, merit, stats, du, taut, PREDICT_ROUNDS, "fronts", "predicted",
         lambda du, taut: (*starting_fronts(problem, it, du), tautening(problem, it, du, taut)),
-        "%d fronts the step starts modelled moving, %d slack members it makes taut "
-        "modelled taut; direction recomputed")
+        "starts modelled moving")
     if l_p_n is None:
         return du, taut
     none = np.zeros(0, np.int64)
     return _predicted(
         problem, it, merit, stats, du, taut, STOP_ROUNDS, "stopped", "stopped",
         lambda du, taut: (*stopping_fronts(problem, it, du, l_p_n), none),
-        "%d fronts the step stops modelled held at l_p_n (%d members made taut); "
-        "direction recomputed")
+        "stops modelled held at l_p_n")
 
 
 def _predicted(problem, it, merit, stats, du, taut, rounds, name, counter, predict, what):
@@ -552,7 +550,8 @@ def _predicted(problem, it, merit, stats, du, taut, rounds, name, counter, predi
             it.model_rhs = old[1]
             break
         setattr(stats, counter, getattr(stats, counter) + 1)
-        logger.debug(what, new.size, grip.size)
+        logger.debug("%d fronts the step %s, %d slack members it makes taut modelled "
+                     "taut; direction recomputed", new.size, what, grip.size)
         du, taut = du1, taut1
     return du, taut
 
@@ -652,20 +651,15 @@ def stopping_fronts(problem: Problem, it: Iterate, du: np.ndarray,
     k = np.nonzero(mov & (lp < l_p_n))[0]
     if k.size == 0:
         return k, None
-    return k, _stop_offset(problem, it, k, l_p_n)
-
-
-def _stop_offset(problem: Problem, it: Iterate, k: np.ndarray, l_p_n: np.ndarray):
-    """The offset in the model's ``-r`` of the fronts ``k`` (moving in ``it``)
-    held at their bound: ``-(dr/dl_p) (l_p_n - l_p)``."""
-    m, ev = problem.model, it.ev
+    m = problem.model
     s = np.take(problem.start_p, k)
     Jb, dJb = m.adhesion.Jb_all(ev.l_p)
     _, _, dr_dlp, _ = front_rates(
         np.take(it.x, s, axis=1), m.X_e[:, k], m.n_p[:, k], np.take(problem.l0_p, k),
         np.take(ev.l_p, k), np.take(problem.EA_p, k), np.take(Jb, k), np.take(dJb, k),
         problem.phi_fn)
-    return _node_forces(problem, s, dr_dlp * (np.take(ev.l_p, k) - np.take(l_p_n, k)))
+    # the model's -r gains -(dr/dl_p) (l_p_n - l_p)
+    return k, _node_forces(problem, s, dr_dlp * (np.take(ev.l_p, k) - np.take(l_p_n, k)))
 
 
 def _node_forces(problem: Problem, nodes: np.ndarray, f: np.ndarray) -> np.ndarray:

@@ -194,5 +194,6 @@ def test_predicting_changes_the_count_not_the_result(monkeypatch):
 
 
 def test_stopping_changes_the_count_not_the_result(monkeypatch):
-    """The same with the fronts the step stops modelled held (STOP_ROUNDS 0)."""
+    """The same with the fronts the step stops modelled held (``STOP_ROUNDS``
+    set to True, one round) and without (False, none)."""
     same_path_with_and_without(monkeypatch, globalization, "STOP_ROUNDS", "stopped")
