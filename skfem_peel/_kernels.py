@@ -26,7 +26,16 @@ def _law(d0, d1, d2, l_star, EA_e, off_e):  # pragma: no cover - compiled
     lm = le / l_star                                    # eq. 10
     if lm < 1.0:
         return le, inv_le, lm, 0.0, 0.0, True, 0.0      # tension only: slack
-    eps = np.log(lm)                                    # eq. 12
+    return _law_of(le, inv_le, lm, np.log(lm), l_star, EA_e)     # eq. 12
+
+
+@_inline
+def _law_of(le, inv_le, lm, eps, l_star, EA_e):  # pragma: no cover - compiled
+    """:func:`_law` of a member whose length, its inverse, stretch ``lm`` and
+    log strain ``eps = ln lm`` are known (a peeling member at the peel
+    length of its return map's last evaluation: no second logarithm)."""
+    if lm < 1.0:
+        return le, inv_le, lm, 0.0, 0.0, True, 0.0      # tension only: slack
     r = l_star * inv_le                                 # 1 / lambda_e
     # N = EA eps / lambda_e, dN/dl = EA (1 - eps) / (lambda_e^2 l*) = EA (1 - eps) r / l
     return le, inv_le, lm, EA_e * eps * r, EA_e * (1.0 - eps) * r * inv_le, False, eps
@@ -155,10 +164,9 @@ def tangent_into(N, dN_dl, l, n, x, lean, N_floor, t0, t1, fpos, nfn, slot, dire
 
 
 @_inline
-def _criterion(lam, inv_lam, c, ea, jb, paper):  # pragma: no cover - compiled
+def _criterion(lam, inv_lam, c, ea, jb, paper, eps):  # pragma: no cover - compiled
     """phi (eq. 15 or the consistent form) and its partials in lambda_e and c
-    (``inv_lam = 1 / lambda_e``: no division)."""
-    eps = np.log(lam)
+    (``inv_lam = 1 / lambda_e``: no division; ``eps = ln lambda_e``, eq. 12)."""
     if paper:
         phi = ea * (eps * (lam - c) - 0.5 * eps * eps * c) - jb
         f_lam = ea * (1.0 + eps) * (1.0 - c * inv_lam)
@@ -174,7 +182,9 @@ def _criterion(lam, inv_lam, c, ea, jb, paper):  # pragma: no cover - compiled
 def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
          paper):  # pragma: no cover - compiled
     """phi (eq. 15 or the consistent form), its slope g in l_p (eq. 21) and
-    lambda_e of a peeling member at peel length lp (junction at xs)."""
+    lambda_e of a peeling member at peel length lp (junction at xs); then
+    the member's length, its inverse and ``ln lambda_e`` (what the member
+    state needs of the same configuration, :func:`_law_of`)."""
     d0 = Xe0 + lp * np0 - xs0                                   # eq. 8
     d1 = Xe1 + lp * np1 - xs1
     d2 = Xe2 + lp * np2 - xs2
@@ -183,10 +193,11 @@ def _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lp,
     c = (np0 * d0 + np1 * d1 + np2 * d2) * inv_ln
     ls = l0 + lp                                                # eq. 11
     inv_ls = 1.0 / ls
-    lam = ln * inv_ls
-    phi, f_lam, f_c = _criterion(lam, ls * inv_ln, c, ea, jb, paper)
+    lam = ln / ls                    # eq. 10 (as in _law: the same bits, the same slack test)
+    eps = np.log(lam)                                           # eq. 12
+    phi, f_lam, f_c = _criterion(lam, ls * inv_ln, c, ea, jb, paper, eps)
     g = f_lam * (c - lam) * inv_ls + f_c * (1.0 - c * c) * inv_ln   # eq. 21 (uniform J)
-    return phi, g, lam
+    return phi, g, lam, ln, inv_ln, eps
 
 
 @_inline
@@ -319,7 +330,10 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
                 need_trial=True):  # pragma: no cover - compiled
     """The return map of one member (eqs. 17-22): the same bracketed Newton
     iteration, safeguards and stopping tests as the NumPy reference.
-    Returns (l_p, active, trial phi).
+    Returns (l_p, active, trial phi, at_trial, l, 1 / l, lambda_e,
+    ln lambda_e): ``at_trial`` where the front stays at ``lo`` after its
+    trial, and then the member's length, its inverse, stretch and log strain
+    there (:func:`_law_of` builds its state from them).
 
     Without ``need_trial`` (the caller discards the trial phi), the
     consistent criterion and a warm start ``x0 > lo``: phi at ``x0``, the
@@ -332,30 +346,34 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
     The iterates are the same as with the trial."""
     hi = np.inf
     x = max(x0, lo) if warm else lo
-    known = False                  # phi, g, lam at x known (the trial skipped)
+    known = False                  # phi, g, lam at x known (not computed again)
+    skip = False                   # the trial skipped
     phi_trial = np.nan
     if not need_trial and not paper and warm and x0 > lo:
-        phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, x,
-                           paper)
+        phi, g, lam, _, _, _ = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea,
+                                    jb, x, paper)
+        known = True
         if phi > 0 and lam > 1.0:
             d0, d1, d2 = Xe0 + lo * np0 - xs0, Xe1 + lo * np1 - xs1, Xe2 + lo * np2 - xs2
             l_lo = np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
-            known = max(l_lo, lam * (l0 + x)) <= np.e * (l0 + lo)
-    if not known:
-        phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo,
-                           paper)
-        phi_trial = phi
-        act = phi > 0
+            skip = max(l_lo, lam * (l0 + x)) <= np.e * (l0 + lo)
+    if not skip:
+        p_lo, g_lo, lam_lo, ln, inv_ln, eps = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1,
+                                                   np2, l0, ea, jb, lo, paper)
+        phi_trial = p_lo
+        act = p_lo > 0
         if tension_only:
-            act = act and lam > 1.0
+            act = act and lam_lo > 1.0
         if not act:
-            return lo, False, phi_trial
+            return lo, False, phi_trial, True, ln, inv_ln, lam_lo, eps
+        if x == lo:                # the trial is the first iterate
+            phi, g, lam, known = p_lo, g_lo, lam_lo, True
     for it in range(maxiter):
         if known:
             known = False
         else:
-            phi, g, lam = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, x,
-                               paper)
+            phi, g, lam, _, _, _ = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0,
+                                        ea, jb, x, paper)
         if tension_only and lam < 1.0:
             phi, g = -jb, 0.0              # slack: no elastic energy released
         if phi > 0:
@@ -376,7 +394,7 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
                 or abs(phi) <= 1e-14 * jb
                 or (np.isfinite(hi) and hi - lo <= rtol * l_scale)):
             break
-    return x, True, phi_trial
+    return x, True, phi_trial, False, 1.0, 1.0, 1.0, 0.0
 
 
 @_jit
@@ -384,7 +402,7 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
                maxiter, l_p, active, moving, phi_trial):  # pragma: no cover - compiled
     """:func:`skfem_peel.peel.return_map` on a uniform substrate, member by member."""
     for i in range(l_p_n.size):
-        l_p[i], active[i], phi_trial[i] = _return_one(
+        l_p[i], active[i], phi_trial[i], _, _, _, _, _ = _return_one(
             x_s[0, i], x_s[1, i], x_s[2, i], X_e[0, i], X_e[1, i], X_e[2, i],
             n_p[0, i], n_p[1, i], n_p[2, i], l0[i], EA[i], Jb[i], l_p_n[i], paper,
             tension_only, l_p0[i], warm, rtol, maxiter)
@@ -392,50 +410,39 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
 
 
 @_jit
-def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA_p, Jb,
-             l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, want_energy, l_p, active,
-             moving, l, N, dN_dl, slack, R, sums, W, A):  # pragma: no cover - compiled
-    """One configuration in two passes: the return map of every attached
-    front at its junction (eqs. 17-22) moving the front to X_e + l_p n_p
-    (eq. 1), then the member state (eqs. 9-13: the lean one, ``n``, ``l*``
-    and ``lambda_e`` are not stored) and the internal forces at the free
-    nodes (``R[fpos[node]]``; ``fpos`` is -1 at the others).  ``sums``:
-    what the iteration's tests read of the state (:class:`skfem_peel.problem.Sums`:
-    sum of N, of l, of l_p, max |N|, sum of N^2, max |x|, and with
-    ``want_energy`` the sum of ``|W|`` and ``|A|``), in the same passes.
-    With ``want_energy``: the stored energy ``1/2 EA l* (ln lambda_e)^2`` of
-    every member in ``W`` and the adhesion energy ``J b l_p`` of every front
-    in ``A`` (:meth:`skfem_peel.problem.Problem.energy`), from the same
+def evaluate(x, t0, t1, l0, EA, inner, peel_elem, start_p, front_node, X_e, n_p, l0_p, EA_p,
+             Jb, l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, want_energy, l_p,
+             active, moving, l, N, dN_dl, slack, R, sums, W, A):  # pragma: no cover - compiled
+    """One configuration in two passes: member by member the state and
+    forces of the ``inner`` members (those that end at no front: they do not
+    depend on the peel lengths); then front by front, the return map at its
+    junction (eqs. 17-22), the front moved to X_e + l_p n_p (eq. 1) and the
+    peeling member's state and forces (where the peeling members come last,
+    as in a scene's compiled model, the forces are summed in member order).  The member state
+    is the lean one of eqs. 9-13 (``n``, ``l*`` and ``lambda_e`` are not
+    stored); the internal forces go to the free nodes (``R[fpos[node]]``;
+    ``fpos`` is -1 at the others).  A front that stays at its bound after
+    its trial (most of them, every iteration) gives its member the length
+    and logarithm of that trial: one square root and one logarithm per
+    peeling member.  ``sums``: what the iteration's tests read of the state
+    (:class:`skfem_peel.problem.Sums`: sum of N, of l, of l_p, max |N|, sum
+    of N^2, max |x|, and with ``want_energy`` the sum of ``|W|`` and
+    ``|A|``), in the same passes.  With ``want_energy``: the stored energy
+    ``1/2 EA l* (ln lambda_e)^2`` of every member in ``W`` and the adhesion
+    energy ``J b l_p`` of every front in ``A``
+    (:meth:`skfem_peel.problem.Problem.energy`), from the same
     logarithms."""
-    s_lp = 0.0
-    s_E = 0.0
-    for i in range(l_p_n.size):
-        l_p[i], active[i] = l_p_n[i], False
-        if not detached[i]:
-            s = start_p[i]
-            l_p[i], active[i], _ = _return_one(
-                x[0, s], x[1, s], x[2, s], X_e[0, i], X_e[1, i], X_e[2, i],
-                n_p[0, i], n_p[1, i], n_p[2, i], l0_p[i], EA_p[i], Jb[i], l_p_n[i], paper,
-                True, l_p0[i], warm, rtol, maxiter, False)
-        moving[i] = active[i]
-        s_lp += l_p[i]
-        if want_energy:
-            A[i] = Jb[i] * l_p[i]                              # b int_0^l_p J ds, J uniform
-            s_E += abs(A[i])
-        f = front_node[i]
-        for c in range(3):
-            x[c, f] = X_e[c, i] + l_p[i] * n_p[c, i]              # eq. 1
     R[:] = 0.0
-    s_N = s_l = s_N2 = m_N = 0.0
-    for e in range(t0.size):
+    s_lp = s_E = s_N = s_l = s_N2 = m_N = 0.0
+    for j in range(inner.size):
+        e = inner[j]
         a, b = t0[e], t1[e]
-        p = peel_of[e]
         d0, d1, d2 = x[0, b] - x[0, a], x[1, b] - x[1, a], x[2, b] - x[2, a]
-        ls = l0[e] + (l_p[p] if p >= 0 else 0.0)              # eq. 11
-        le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], p >= 0 and detached[p])
+        ls = l0[e]
+        le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], False)
         l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
         if want_energy:
-            W[e] = 0.5 * EA[e] * ls * eps * eps                   # 0 when slack or off
+            W[e] = 0.5 * EA[e] * ls * eps * eps                # 0 when slack
             s_E += abs(W[e])
         s_N += Ne
         s_l += le
@@ -452,12 +459,78 @@ def evaluate(x, t0, t1, l0, EA, peel_of, start_p, front_node, X_e, n_p, l0_p, EA
             R[fa, 0] -= f0
             R[fa, 1] -= f1
             R[fa, 2] -= f2
+    for i in range(l_p_n.size):
+        s = start_p[i]
+        e = peel_elem[i]
+        xs0, xs1, xs2 = x[0, s], x[1, s], x[2, s]
+        lp, act, off = l_p_n[i], False, detached[i]
+        at_trial = False
+        ln = inv_ln = lam = eps = 1.0
+        if not off:
+            lp, act, _, at_trial, ln, inv_ln, lam, eps = _return_one(
+                xs0, xs1, xs2, X_e[0, i], X_e[1, i], X_e[2, i],
+                n_p[0, i], n_p[1, i], n_p[2, i], l0_p[i], EA_p[i], Jb[i], l_p_n[i], paper,
+                True, l_p0[i], warm, rtol, maxiter, False)
+        l_p[i], active[i], moving[i] = lp, act, act
+        s_lp += lp
+        if want_energy:
+            A[i] = Jb[i] * lp                                  # b int_0^l_p J ds, J uniform
+            s_E += abs(A[i])
+        f = front_node[i]
+        xf0 = X_e[0, i] + lp * n_p[0, i]                       # eq. 1
+        xf1 = X_e[1, i] + lp * n_p[1, i]
+        xf2 = X_e[2, i] + lp * n_p[2, i]
+        x[0, f], x[1, f], x[2, f] = xf0, xf1, xf2
+        d0, d1, d2 = xf0 - xs0, xf1 - xs1, xf2 - xs2           # (the member runs s -> f)
+        ls = l0[e] + lp                                        # eq. 11
+        if at_trial:                                           # (the trial's configuration)
+            le, inv_le, _, Ne, dNe, sl, eps = _law_of(ln, inv_ln, lam, eps, ls, EA[e])
+        else:
+            le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], off)
+        l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        if want_energy:
+            W[e] = 0.5 * EA[e] * ls * eps * eps                # 0 when slack or off
+            s_E += abs(W[e])
+        s_N += Ne
+        s_l += le
+        s_N2 += Ne * Ne
+        m_N = max(m_N, abs(Ne))
+        Nl = Ne * inv_le
+        f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                 # N n
+        ff, fs = fpos[f], fpos[s]
+        if ff >= 0:
+            R[ff, 0] += f0
+            R[ff, 1] += f1
+            R[ff, 2] += f2
+        if fs >= 0:
+            R[fs, 0] -= f0
+            R[fs, 1] -= f1
+            R[fs, 2] -= f2
     m_x = 0.0
     for c in range(3):
         for k in range(x.shape[1]):
             m_x = max(m_x, abs(x[c, k]))
     sums[0], sums[1], sums[2], sums[3], sums[4], sums[5] = s_N, s_l, s_lp, m_N, s_N2, m_x
     sums[6] = s_E
+
+
+@_jit
+def front_phi(x, start_p, front_node, peel_elem, l, l0, l_p, n_p, EA_p, Jb, detached, slack,
+              paper, out):  # pragma: no cover - compiled
+    """phi of every front at its returned ``l_p`` (eq. 15 or the consistent
+    form; 0 where the strip is detached or slack) from the member lengths
+    ``l`` and the positions: :attr:`skfem_peel.problem.Evaluation.phi`."""
+    for i in range(l_p.size):
+        e = peel_elem[i]
+        if detached[i] or slack[e]:
+            out[i] = 0.0
+            continue
+        s, f = start_p[i], front_node[i]
+        le = l[e]
+        c = (n_p[0, i] * (x[0, f] - x[0, s]) + n_p[1, i] * (x[1, f] - x[1, s])
+             + n_p[2, i] * (x[2, f] - x[2, s])) / le
+        lam = le / (l0[e] + l_p[i])                             # eqs. 10-11
+        out[i] = _criterion(lam, 1.0 / lam, c, EA_p[i], Jb[i], paper, np.log(lam))[0]
 
 
 @_jit
@@ -498,7 +571,7 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, nod
         lam = ln * inv_ls
         inv_lam = (l0[i] + lp) * inv_ln
         ea = EA[i]
-        phi, f_lam, f_c = _criterion(lam, inv_lam, c, ea, Jb[i], False)
+        phi, f_lam, f_c = _criterion(lam, inv_lam, c, ea, Jb[i], False, np.log(lam))
         q0, q1, q2 = n_p[0, i] - c * n0, n_p[1, i] - c * n1, n_p[2, i] - c * n2
         a_n = -f_lam * inv_ls
         a_q = -f_c * inv_ln
@@ -823,7 +896,7 @@ def _local(s, x, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p, EA_p, Jb
         off = p >= 0 and detached[p]
         xa0, xa1, xa2 = x[0, a], x[1, a], x[2, a]
         if p >= 0 and not off:            # the return map at the junction (eqs. 17-22)
-            lp, mov, _ = _return_one(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p],
+            lp, mov, _, _, _, _, _, _ = _return_one(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p],
                                      n_p[0, p], n_p[1, p], n_p[2, p], l0_p[p], EA_p[p],
                                      Jb[p], l_p_n[p], paper, True, l_p0[p], warm, rtol,
                                      maxiter, False)

@@ -305,8 +305,9 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
     W, A = (np.empty(ne), np.empty(npl)) if energies else (np.empty(0), np.empty(0))
     Jb, _ = m.adhesion.Jb_all(l_p_n)
     u = _unsigned
-    _kernels().evaluate(x, u(problem.t0), u(problem.t1), m.l0, problem.EA, problem.peel_of,
-                        u(problem.start_p), u(m.front_node), m.X_e, m.n_p, problem.l0_p,
+    _kernels().evaluate(x, u(problem.t0), u(problem.t1), m.l0, problem.EA,
+                        u(problem.inner), u(m.peel_elem), u(problem.start_p),
+                        u(m.front_node), m.X_e, m.n_p, problem.l0_p,
                         problem.EA_p, np.ascontiguousarray(Jb, dtype=float),
                         np.ascontiguousarray(l_p_n, dtype=float), detached,
                         problem.formulation == "paper",
@@ -315,6 +316,22 @@ def evaluate(problem, x, l_p_n, detached, l_p0, rtol=1e-13, maxiter=100, energie
                         fpos, bool(energies), l_p, active, moving, *ms, R, sums, W, A)
     g = pattern.at_free_dofs(R)                                # eq. 3 at the free DOFs
     return l_p, active, moving, ms, g, sums, ((W, A) if energies else None)
+
+
+def front_phi(problem, ev):
+    """:attr:`skfem_peel.problem.Evaluation.phi` of a compiled evaluation
+    (uniform substrate, a lean member state with its positions), compiled:
+    one pass over the fronts."""
+    m = problem.model
+    g = ev.ms.require_geometry()
+    Jb, _ = m.adhesion.Jb_all(ev.l_p)
+    out = np.empty(m.npeel)
+    u = _unsigned
+    _kernels().front_phi(g.x, u(problem.start_p), u(m.front_node), u(m.peel_elem),
+                         ev.ms.l, m.l0, np.ascontiguousarray(ev.l_p, dtype=float), m.n_p,
+                         problem.EA_p, np.ascontiguousarray(Jb, dtype=float),
+                         ev.detached, ev.ms.slack, problem.formulation == "paper", out)
+    return out
 
 
 def linearized_lp(l_p, idx, start_p, pattern, rate, step):

@@ -149,6 +149,10 @@ class Evaluation:
         strips), computed on first use: Newton never needs it."""
         if getattr(self, "_phi", None) is None:
             pb, m = self.problem, self.problem.model
+            if self.ms.lean and pb._fused:             # (the compiled evaluation's state)
+                with np.errstate(all="ignore"):
+                    self._phi = fast.front_phi(pb, self)
+                return self._phi
             pe = pb.peel_run                     # (m.peel_elem, as a slice if one run)
             frozen = self.detached | self.ms.slack[pe]
             c = np.einsum('ij,ij->j', m.n_p, self.ms.unit(pe))
@@ -198,6 +202,8 @@ class Problem:
         self.peel_of = np.full(m.nelems, -1, dtype=np.int32 if m.npeel < 2**31 - 1
                                else np.int64)                 # element -> peeling member
         self.peel_of[m.peel_elem] = np.arange(m.npeel)
+        # the members that end at no front (the compiled evaluation's second pass)
+        self.inner = np.flatnonzero(self.peel_of < 0).astype(self.peel_of.dtype)
         self.regularization = regularization
         # a force far below any physical one, the same for every member
         self.N_floor = regularization * float(np.min(self.EA))

@@ -680,3 +680,30 @@ def test_energy_change_is_summed_exactly_enough(kernel):
     assert abs(out["numpy"][0] - exact) <= out["numpy"][1]
     assert out["numba"][1] == pytest.approx(out["numpy"][1], rel=1e-12)
     assert out["numba"][1] == pytest.approx(64 * eps * (Wa.sum() + Aa.sum()))
+
+
+@pytest.mark.parametrize("formulation", ["paper", "consistent"])
+def test_fused_evaluation_at_rest_length_is_taut(formulation, kernel):
+    """At the flat start every member is at its rest length: lambda_e = 1
+    exactly, taut (not slack) in both paths.  The compiled evaluation takes a
+    peeling member's stretch from its return map's trial; a stretch computed
+    as ``l * (1 / l*)`` instead of ``l / l*`` falls one unit in the last place
+    below 1 at some of these members, and the first increment then starts
+    from a tangent without them."""
+    from skfem_peel.problem import Problem
+
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    m = scene.compile()
+    pb = Problem(m, formulation, "slack")
+    lengths = np.linalg.norm(m.X[:, m.t[1]] - m.X[:, m.t[0]], axis=0)[m.peel_elem]
+    # (the members this guards: the reciprocal's product is below one there)
+    assert np.any(lengths * (1.0 / m.l0[m.peel_elem]) < 1.0)
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        assert pb._fused == (name == "numba")
+        out[name] = pb.evaluate(m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool))
+    a, b = out["numpy"], out["numba"]
+    assert not a.ms.slack.any()
+    np.testing.assert_array_equal(b.ms.slack, a.ms.slack)
+    np.testing.assert_array_equal(b.active, a.active)
