@@ -214,12 +214,24 @@ def _op_costs(m):
 BASELINE = HERE / "scaling_baseline.json"
 
 
-def baseline(sc):
-    """Time per Newton iteration, QDLDL, N >= 10^4, of the stored baseline
-    run (:data:`BASELINE`) beside this run's."""
-    if not BASELINE.exists():
-        return dict(baseline_rows=rows([("–",) * 8]), baseline_commit="–")
-    b = json.loads(BASELINE.read_text())
+#: how the side-by-side table was measured (RESULTS.template.md)
+_BESIDE = {True: "every process of this table run from a worktree of that commit right beside "
+                 "this run's process of the same size and window, the order alternating "
+                 "(`run.py --baseline-tree`; the median process of each is shown)",
+           False: "the same study run on a worktree of that commit in the same session, one "
+                  "run after the other"}
+
+
+def baseline(sc, b=None):
+    """Time per Newton iteration, QDLDL, N >= 10^4, of the baseline run
+    beside this run's: ``b`` (the interleaved run of ``run.py
+    --baseline-tree``, stored in results.json), else the stored one
+    (:data:`BASELINE`)."""
+    if b is None:
+        if not BASELINE.exists():
+            return dict(baseline_rows=rows([("–",) * 8]), baseline_commit="–",
+                        baseline_how=_BESIDE[False])
+        b = json.loads(BASELINE.read_text())
     out = []
     for proto in ("onset", "peeling"):
         cur = {r["members"]: r for r in ok_runs(sc, "qdldl", proto) if r["members"] >= 1e4}
@@ -231,7 +243,8 @@ def baseline(sc):
                         ns(mo["per_iteration"], N), ns(mc["per_iteration"], N),
                         f"{mo['per_iteration'] / mc['per_iteration']:.2f}",
                         f"{(mo['solve'] - mo['analysis']) / (mc['solve'] - mc['analysis']):.2f}"))
-    return dict(baseline_rows=rows(out or [("–",) * 8]), baseline_commit=b.get("commit", "?"))
+    return dict(baseline_rows=rows(out or [("–",) * 8]), baseline_commit=b.get("commit", "?"),
+                baseline_how=_BESIDE[bool(b.get("interleaved"))])
 
 
 def operations(sc):
@@ -336,7 +349,7 @@ def scaling(sc):
         peeling_rows=_scaling_rows(sc.get("peeling", [])), malloc_rows=rows(malloc),
         malloc_ratio=", ".join(f"{m[4]} ({m[1]}, N = {m[0]})" for m in malloc) or "–",
         malloc_text=malloc_text,
-        **baseline(sc),
+        **baseline(sc, sc.get("baseline")),
         **operations(sc),
         **windows(sc, path))
 

@@ -26,6 +26,7 @@ import common  # noqa: F401  (first: pins BLAS threads before numpy)
 import argparse  # noqa: E402
 import datetime  # noqa: E402
 import json  # noqa: E402
+import subprocess  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -39,7 +40,16 @@ def log(msg):
 
 # --- scaling orchestration (one process per size and backend) ---------------------------
 
-def scaling(quick):
+def _commit(tree):
+    """The short commit of the checkout ``tree`` (or "?")."""
+    try:
+        return subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, timeout=30).stdout.strip() or "?"
+    except (OSError, subprocess.SubprocessError):
+        return "?"
+
+
+def scaling(quick, base_tree=None):
     """Three protocols, each size and backend in its own process:
 
     * onset: 3 increments of du (elastic loading, the first leaves start to
@@ -49,6 +59,14 @@ def scaling(quick):
       the last two), both backends, up to the size where it stays affordable;
     * path: the 20-increment path (auto backend), small sizes only: how the
       Newton iteration count grows with N.
+
+    With ``base_tree`` (a checkout of an earlier commit, e.g. a git
+    worktree), every QDLDL process of the onset and peeling windows at
+    N >= 10^4 is run from that checkout too, right beside it (the order
+    alternating from one process to the next), so that the side-by-side
+    table compares runs made within seconds of each other: this machine's
+    speed drifts by tens of per cent within an hour.  Returns
+    ``(scaling, baseline or None)``.
     """
     if quick:
         cfg = dict(onset_levels=[3, 4, 5, 6], peeling_levels=[3, 4, 5, 6],
@@ -80,18 +98,32 @@ def scaling(quick):
     # repeats in one process would raise its peak resident set
     cfg["processes"] = {8: 3, 9: 3} if not quick else {}
 
-    def one(levels, backend, incs, reps, malloc=False):
-        args = [script, "--levels", levels, "--backend", backend, "--increments", incs,
+    base_script = None if base_tree is None else Path(base_tree) / "benchmarks" / "scaling.py"
+    base = None if base_script is None else dict(onset=[], peeling=[])
+
+    def median(runs, malloc):
+        runs.sort(key=lambda q: q["median_run"]["solve"])
+        r = runs[len(runs) // 2]
+        r["process_solve_times"] = [q["median_run"]["solve"] for q in runs]
+        r["malloc_tuned"] = malloc
+        return r
+
+    def one(levels, backend, incs, reps, malloc=False, proto=None):
+        args = ["--levels", levels, "--backend", backend, "--increments", incs,
                 "--du", cfg["du"], "--repeats", reps, "--j-total", cfg["j_total"]]
+        beside = (base is not None and proto in base and backend == "qdldl"
+                  and 4 ** (levels + 1) >= 1e4)
         t0 = time.perf_counter()
         try:
-            runs = [common.run_json(args, timeout=cfg["timeout"],
-                                    env=cfg["malloc_env"] if malloc else None)
-                    for _ in range(cfg["processes"].get(levels, 1))]
-            runs.sort(key=lambda q: q["median_run"]["solve"])
-            r = runs[len(runs) // 2]
-            r["process_solve_times"] = [q["median_run"]["solve"] for q in runs]
-            r["malloc_tuned"] = malloc
+            runs, old = [], []
+            for k in range(cfg["processes"].get(levels, 1)):
+                order = [(script, runs)] + ([(base_script, old)] if beside else [])
+                for path, into in (order if k % 2 == 0 else order[::-1]):
+                    into.append(common.run_json([path] + args, timeout=cfg["timeout"],
+                                                env=cfg["malloc_env"] if malloc else None))
+            r = median(runs, malloc)
+            if beside:
+                base[proto].append(median(old, malloc))
         except Exception as exc:            # noqa: BLE001  (timeout, crash: report it)
             r = dict(levels=levels, backend=backend, increments=incs,
                      error=f"{type(exc).__name__}: {str(exc)[-300:]}")
@@ -116,14 +148,21 @@ def scaling(quick):
                 if (b == "superlu" and proto == "peeling"
                         and lev > cfg["superlu_peeling_max_level"]):
                     continue
-                out[proto].append(one(lev, b, cfg[f"{proto}_increments"], cfg["repeats"][lev]))
+                out[proto].append(one(lev, b, cfg[f"{proto}_increments"], cfg["repeats"][lev],
+                                      proto=proto))
     for lev in cfg["path_levels"]:
         out["path"].append(one(lev, "auto", cfg["path_increments"], 1))
     # the malloc settings side by side: the largest onset size with the tuned settings
     out["malloc_tuned"] = [one(cfg["onset_levels"][-1], b, cfg["onset_increments"],
                                cfg["repeats"][cfg["onset_levels"][-1]], malloc=True)
                            for b in cfg["backends"][:1]]
-    return out
+    if base is None:
+        return out, None
+    return out, dict(commit=_commit(base_tree), interleaved=True,
+                     note=f"benchmarks/run.py --baseline-tree {base_tree}: each QDLDL process of "
+                          "the onset and peeling windows at N >= 10^4 run from that checkout "
+                          "right beside this run's, in alternating order",
+                     scaling=base)
 
 
 def main(argv=None):
@@ -134,6 +173,9 @@ def main(argv=None):
     ap.add_argument("--out", default=None, help="output directory (default: benchmarks/, "
                     "or benchmarks/quick/ with --quick)")
     ap.add_argument("--dpi", type=int, default=90)
+    ap.add_argument("--baseline-tree", default=None,
+                    help="a checkout of an earlier commit (e.g. a git worktree): its scaling "
+                    "runs interleaved with this one's, for the side-by-side table")
     ap.add_argument("--report-only", action="store_true",
                     help="only regenerate RESULTS.md and the figures from results.json")
     a = ap.parse_args(argv)
@@ -158,7 +200,9 @@ def main(argv=None):
         res["workprec"] = workprec.run(a.quick, log)
     if "scaling" in only:
         log("2. scaling")
-        res["scaling"] = scaling(a.quick)
+        res["scaling"], base = scaling(a.quick, a.baseline_tree)
+        if base is not None:                # (the side-by-side table reads it first)
+            res["scaling"]["baseline"] = base
     if "speedup" in only:
         import speedup
         log("3. speed-up against the per-element loop")
