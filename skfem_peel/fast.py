@@ -4,8 +4,14 @@ The NumPy kernels of :mod:`skfem_peel.truss` and :mod:`skfem_peel.assembly`
 are the reference; these do the same arithmetic in one pass over the members
 (no temporaries) and are tested against them (``tests/test_fast.py``).  They
 are used when numba is installed, the model has at least :data:`MIN_MEMBERS`
-members (below that the NumPy path costs less than a call's overhead) and
-``SKFEM_PEEL_KERNEL`` is not ``numpy``:
+members and ``SKFEM_PEEL_KERNEL`` is not ``numpy``.  Below that size one
+short solve in a process of its own is faster with NumPy: a process loads
+each compiled kernel from numba's cache on its first call (double-peel
+Case III, 100 increments: 0.36 s against 0.83 s).  Many solves of small
+scenes in one process (a sweep) are faster compiled: 50 staple pins, trees
+and stalks of the robustness suite, 6.0 s against 15.9 s of solves
+(benchmarks/CHANGELOG.md, session 18), so set ``SKFEM_PEEL_KERNEL=numba``
+there:
 
 * ``SKFEM_PEEL_KERNEL=numpy`` — always the NumPy kernels;
 * ``SKFEM_PEEL_KERNEL=numba`` — the compiled ones at any size (an error if
