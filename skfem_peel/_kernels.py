@@ -409,32 +409,6 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, Jb, paper, tension_only, l_p0, warm
         moving[i] = active[i]
 
 
-@_inline
-def _member_out(e, fa, fb, d0, d1, d2, ls, EA_e, law, want_energy, l, N, dN_dl, slack, W,
-                R):  # pragma: no cover - compiled
-    """Store member ``e``'s ``law`` (:func:`_law`) and, with ``want_energy``,
-    its stored energy (0 when slack or detached); add its force ``N n`` at
-    its end (free node row ``fb``) and ``-N n`` at its start (``fa``; -1: not
-    free).  Returns ``(l, N, |W|)`` for the sums."""
-    le, inv_le, _, Ne, dNe, sl, eps = law
-    l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
-    w = 0.0
-    if want_energy:
-        W[e] = 0.5 * EA_e * ls * eps * eps
-        w = abs(W[e])
-    Nl = Ne * inv_le
-    f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                    # N n
-    if fb >= 0:
-        R[fb, 0] += f0
-        R[fb, 1] += f1
-        R[fb, 2] += f2
-    if fa >= 0:
-        R[fa, 0] -= f0
-        R[fa, 1] -= f1
-        R[fa, 2] -= f2
-    return le, Ne, w
-
-
 @_jit
 def evaluate(x, t0, t1, l0, EA, inner, peel_elem, start_p, front_node, X_e, n_p, l0_p, EA_p,
              Jb, l_p_n, detached, paper, l_p0, warm, rtol, maxiter, fpos, want_energy, l_p,
@@ -465,11 +439,26 @@ def evaluate(x, t0, t1, l0, EA, inner, peel_elem, start_p, front_node, X_e, n_p,
         a, b = t0[e], t1[e]
         d0, d1, d2 = x[0, b] - x[0, a], x[1, b] - x[1, a], x[2, b] - x[2, a]
         ls = l0[e]
-        le, Ne, w = _member_out(e, fpos[a], fpos[b], d0, d1, d2, ls, EA[e],
-                                _law(d0, d1, d2, ls, EA[e], False), want_energy, l, N,
-                                dN_dl, slack, W, R)
-        s_E += w
-        s_N, s_l, s_N2, m_N = s_N + Ne, s_l + le, s_N2 + Ne * Ne, max(m_N, abs(Ne))
+        le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], False)
+        l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        if want_energy:
+            W[e] = 0.5 * EA[e] * ls * eps * eps                # 0 when slack
+            s_E += abs(W[e])
+        s_N += Ne
+        s_l += le
+        s_N2 += Ne * Ne
+        m_N = max(m_N, abs(Ne))
+        Nl = Ne * inv_le
+        f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                # N n
+        fb, fa = fpos[b], fpos[a]
+        if fb >= 0:
+            R[fb, 0] += f0
+            R[fb, 1] += f1
+            R[fb, 2] += f2
+        if fa >= 0:
+            R[fa, 0] -= f0
+            R[fa, 1] -= f1
+            R[fa, 2] -= f2
     for i in range(l_p_n.size):
         s = start_p[i]
         e = peel_elem[i]
@@ -494,14 +483,31 @@ def evaluate(x, t0, t1, l0, EA, inner, peel_elem, start_p, front_node, X_e, n_p,
         x[0, f], x[1, f], x[2, f] = xf0, xf1, xf2
         d0, d1, d2 = xf0 - xs0, xf1 - xs1, xf2 - xs2           # (the member runs s -> f)
         ls = l0[e] + lp                                        # eq. 11
+        # (below: the inner pass's stores, sums and forces written out again; a
+        # shared inlined helper for them measured 1.2-1.3x slower per evaluation)
         if at_trial:                                           # (the trial's configuration)
-            law = _law_of(ln, inv_ln, lam, eps, ls, EA[e])
+            le, inv_le, _, Ne, dNe, sl, eps = _law_of(ln, inv_ln, lam, eps, ls, EA[e])
         else:
-            law = _law(d0, d1, d2, ls, EA[e], off)
-        le, Ne, w = _member_out(e, fpos[s], fpos[f], d0, d1, d2, ls, EA[e], law, want_energy,
-                                l, N, dN_dl, slack, W, R)
-        s_E += w
-        s_N, s_l, s_N2, m_N = s_N + Ne, s_l + le, s_N2 + Ne * Ne, max(m_N, abs(Ne))
+            le, inv_le, _, Ne, dNe, sl, eps = _law(d0, d1, d2, ls, EA[e], off)
+        l[e], N[e], dN_dl[e], slack[e] = le, Ne, dNe, sl
+        if want_energy:
+            W[e] = 0.5 * EA[e] * ls * eps * eps                # 0 when slack or off
+            s_E += abs(W[e])
+        s_N += Ne
+        s_l += le
+        s_N2 += Ne * Ne
+        m_N = max(m_N, abs(Ne))
+        Nl = Ne * inv_le
+        f0, f1, f2 = Nl * d0, Nl * d1, Nl * d2                 # N n
+        ff, fs = fpos[f], fpos[s]
+        if ff >= 0:
+            R[ff, 0] += f0
+            R[ff, 1] += f1
+            R[ff, 2] += f2
+        if fs >= 0:
+            R[fs, 0] -= f0
+            R[fs, 1] -= f1
+            R[fs, 2] -= f2
     m_x = 0.0
     for c in range(3):
         for k in range(x.shape[1]):
