@@ -898,10 +898,10 @@ def _local(s, x, ptr, members, t0, t1, l0, EA, peel_of, X_e, n_p, l0_p, EA_p, Jb
         off = p >= 0 and detached[p]
         xa0, xa1, xa2 = x[0, a], x[1, a], x[2, a]
         if p >= 0 and not off:            # the return map at the junction (eqs. 17-22)
-            lp, mov, _, _, _, _, _, _ = _return_one(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p],
-                                     n_p[0, p], n_p[1, p], n_p[2, p], l0_p[p], EA_p[p],
-                                     Jb[p], l_p_n[p], paper, True, l_p0[p], warm, rtol,
-                                     maxiter, False)
+            lp, mov = _return_one(xa0, xa1, xa2, X_e[0, p], X_e[1, p], X_e[2, p],
+                                  n_p[0, p], n_p[1, p], n_p[2, p], l0_p[p], EA_p[p], Jb[p],
+                                  l_p_n[p], paper, True, l_p0[p], warm, rtol, maxiter,
+                                  False)[:2]
             xb0 = X_e[0, p] + lp * n_p[0, p]                      # eq. 1
             xb1 = X_e[1, p] + lp * n_p[1, p]
             xb2 = X_e[2, p] + lp * n_p[2, p]

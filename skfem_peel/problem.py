@@ -150,8 +150,7 @@ class Evaluation:
         if getattr(self, "_phi", None) is None:
             pb, m = self.problem, self.problem.model
             if self.ms.lean and pb._fused:             # (the compiled evaluation's state)
-                with np.errstate(all="ignore"):
-                    self._phi = fast.front_phi(pb, self)
+                self._phi = fast.front_phi(pb, self)
                 return self._phi
             pe = pb.peel_run                     # (m.peel_elem, as a slice if one run)
             frozen = self.detached | self.ms.slack[pe]
