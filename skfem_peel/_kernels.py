@@ -536,10 +536,11 @@ def front_phi(x, start_p, front_node, peel_elem, l, l0, l_p, n_p, EA_p, Jb, deta
 
 
 @_jit
-def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, node_dofs, du,
+def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, F,
                     go, off):  # pragma: no cover - compiled
     """:func:`skfem_peel.globalization.starting_fronts` (consistent
-    criterion), front by front: ``go[i]`` where the step ``du`` (free DOFs)
+    criterion), front by front: ``go[i]`` where the step (``F``: its move of
+    every free node, ``(nfn, 3)``, :meth:`~skfem_peel.assembly.Pattern.node_array`)
     raises phi of the ``quiet`` front ``i`` above zero at first order, and
     then its offset in ``-r``, ``(dr/dl_p) phi / g``, in ``off[:, i]``.  Returns the
     number of them."""
@@ -552,15 +553,7 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, nod
         f = fpos[s]
         ds0 = ds1 = ds2 = 0.0
         if f >= 0:
-            k = node_dofs[0, f]
-            if k >= 0:
-                ds0 = du[k]
-            k = node_dofs[1, f]
-            if k >= 0:
-                ds1 = du[k]
-            k = node_dofs[2, f]
-            if k >= 0:
-                ds2 = du[k]
+            ds0, ds1, ds2 = F[f, 0], F[f, 1], F[f, 2]
         lp = l_p[i]
         d0 = X_e[0, i] + lp * n_p[0, i] - x[0, s]                   # eq. 8
         d1 = X_e[1, i] + lp * n_p[1, i] - x[1, s]
@@ -595,34 +588,30 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, nod
     return count
 
 
-@_inline
-def _step_at(node, fpos, node_dofs, step, c):  # pragma: no cover - compiled
-    """Component ``c`` of the free-DOF vector ``step`` at ``node`` (0 where
-    it has no free DOF)."""
-    f = fpos[node]
-    if f < 0:
-        return 0.0
-    k = node_dofs[c, f]
-    return step[k] if k >= 0 else 0.0
-
-
 @_jit
-def stretched_slack(x, t0, t1, fpos, node_dofs, step, l0, peel_of, l_p, slack, skip, idx,
+def stretched_slack(x, t0, t1, fpos, F, l0, peel_of, l_p, slack, skip, idx,
                     lam):  # pragma: no cover - compiled
     """The slack members ``e`` (not ``skip[e]``) longer than ``l* = l0 +
-    l_p`` (eq. 11) at ``x + step``: their indices in ``idx[:count]`` and
-    ``lambda_e`` there in ``lam[:count]``; returns ``count``."""
+    l_p`` (eq. 11) at ``x`` moved by the step (``F``: the move of every free
+    node, ``(nfn, 3)``): their indices in ``idx[:count]`` and ``lambda_e``
+    there in ``lam[:count]``; returns ``count``."""
     count = 0
     for e in range(t0.size):
         if not slack[e] or skip[e]:
             continue
         a, b = t0[e], t1[e]
-        d0 = x[0, b] - x[0, a] + _step_at(b, fpos, node_dofs, step, 0) \
-            - _step_at(a, fpos, node_dofs, step, 0)
-        d1 = x[1, b] - x[1, a] + _step_at(b, fpos, node_dofs, step, 1) \
-            - _step_at(a, fpos, node_dofs, step, 1)
-        d2 = x[2, b] - x[2, a] + _step_at(b, fpos, node_dofs, step, 2) \
-            - _step_at(a, fpos, node_dofs, step, 2)
+        d0 = x[0, b] - x[0, a]
+        d1 = x[1, b] - x[1, a]
+        d2 = x[2, b] - x[2, a]
+        fb, fa = fpos[b], fpos[a]
+        if fb >= 0:
+            d0 += F[fb, 0]
+            d1 += F[fb, 1]
+            d2 += F[fb, 2]
+        if fa >= 0:
+            d0 -= F[fa, 0]
+            d1 -= F[fa, 1]
+            d2 -= F[fa, 2]
         p = peel_of[e]
         ls = l0[e] + (l_p[p] if p >= 0 else 0.0)
         l2 = d0 * d0 + d1 * d1 + d2 * d2
@@ -686,22 +675,19 @@ def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cov
 
 
 @_jit
-def linearized_lp(l_p, idx, start_p, fpos, node_dofs, rate, step,
+def linearized_lp(l_p, idx, start_p, fpos, rate, F,
                   out):  # pragma: no cover - compiled
-    """``out = l_p`` with ``out[k] += rate[r] . step at start_p[k]`` for the
-    fronts ``k = idx[r]`` (eq. 26's rate times the junction's move: the
-    return map's linearized start); prescribed DOFs do not move."""
+    """``out = l_p`` with ``out[k] += rate[r] . F[fpos[start_p[k]]]`` for the
+    fronts ``k = idx[r]`` (eq. 26's rate times the junction's move, ``F`` the
+    step's move of every free node, 0 at prescribed DOFs: the return map's
+    linearized start)."""
     out[:] = l_p
     for r in range(idx.size):
         k = idx[r]
         f = fpos[start_p[k]]
         if f < 0:
             continue
-        acc = 0.0
-        for c in range(3):
-            d = node_dofs[c, f]
-            if d >= 0:
-                acc += rate[r, c] * step[d]
+        acc = rate[r, 0] * F[f, 0] + rate[r, 1] * F[f, 1] + rate[r, 2] * F[f, 2]
         if np.isfinite(acc):            # (a rate of a front at its slope's zero: no start)
             out[k] += acc
 

@@ -219,7 +219,7 @@ def starting_fronts(problem, x, l_p, quiet, du):
         _read_only(x), _unsigned(problem.start_p), _read_only(m.X_e, layout=True),
         _read_only(m.n_p, layout=True), _read_only(problem.l0_p), _read_only(l_p),
         _read_only(problem.EA_p), _read_only(Jb), _read_only(dJb), _read_only(quiet, np.bool_),
-        p.fpos, p.node_dofs, _read_only(du), go, off)
+        p.fpos, p.node_array(du), go, off)
     idx = np.nonzero(go)[0]
     return idx, off[:, idx]
 
@@ -233,8 +233,8 @@ def stretched_slack(problem, x, l_p, slack, step, skip=None):
     n = slack.size
     idx, lam = np.empty(n, dtype=np.int64), np.empty(n)
     c = _kernels().stretched_slack(
-        _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), p.fpos, p.node_dofs,
-        _read_only(step), _read_only(problem.model.l0), problem.peel_of, _read_only(l_p),
+        _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), p.fpos,
+        p.node_array(step), _read_only(problem.model.l0), problem.peel_of, _read_only(l_p),
         _read_only(slack, np.bool_), _read_only(np.zeros(n, bool) if skip is None else skip,
                                                 np.bool_), idx, lam)
     return idx[:c].copy(), lam[:c].copy()
@@ -346,5 +346,5 @@ def linearized_lp(l_p, idx, start_p, pattern, rate, step):
     compiled: one pass over those fronts, no gathered copies."""
     out = np.empty(l_p.size)
     _kernels().linearized_lp(np.asarray(l_p, dtype=float), idx, start_p, pattern.fpos,
-                             pattern.node_dofs, rate, np.asarray(step, dtype=float), out)
+                             rate, pattern.node_array(step), out)
     return out

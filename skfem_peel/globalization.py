@@ -269,9 +269,9 @@ def _model(problem: Problem, it: Iterate, taut):
                                                         it.stopped), it.on)
     rhs = -it.r
     if it.model_rhs is not None:
-        rhs = rhs + it.model_rhs
+        rhs += it.model_rhs                   # (in place: rhs is a new array)
     if taut is not None and len(taut):
-        rhs = rhs - problem.gap_forces(it.ev, taut)
+        rhs -= problem.gap_forces(it.ev, taut)
     return K, rhs
 
 

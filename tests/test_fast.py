@@ -707,3 +707,51 @@ def test_fused_evaluation_at_rest_length_is_taut(formulation, kernel):
     assert not a.ms.slack.any()
     np.testing.assert_array_equal(b.ms.slack, a.ms.slack)
     np.testing.assert_array_equal(b.active, a.active)
+
+
+@pytest.mark.parametrize("partial", [False, True])
+def test_step_scans_match_numpy(partial, kernel):
+    """The scans that read a step at the free nodes — the slack members it
+    stretches, the fronts it starts, the linearized peel lengths of the next
+    trial — compiled (the step laid out per free node,
+    ``Pattern.node_array``) and in NumPy (per DOF) find the same, also where
+    free nodes have a prescribed component (the layout is then filled, 0 at
+    those components)."""
+    from skfem_peel.globalization import _stretched_slack, starting_fronts
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.problem import Problem, State
+
+    scene, _ = sp.build.hierarchy(4, branching=3, J=0.003)
+    if partial:                                   # a few bottom junctions held in y only
+        m = scene.compile()
+        for j in np.unique(m.t[0, m.peel_elem])[:5]:
+            scene.prescribe(int(j), [None, 0.0, None])
+    m = scene.compile()
+    rng = np.random.default_rng(5)
+    x = m.X + rng.normal(scale=0.01, size=m.X.shape)  # fronts near their threshold
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        pb = Problem(m, "consistent", "slack")
+        p = pb.pattern
+        assert (p.free_slots is not None) == partial
+        v = rng.normal(size=pb.free.size)
+        F = p.node_array(v)
+        assert F.shape == (p.nfn, 3) and not F.flags.writeable
+        np.testing.assert_array_equal(p.at_free_dofs(F), v)
+        assert np.count_nonzero(F == 0.0) == 3 * p.nfn - v.size
+        st = State(0.0, m.X.copy(), np.zeros(m.npeel), np.zeros(m.npeel, bool),
+                   np.zeros(m.nelems, bool))
+        it = iterate(pb, st, x.copy(), Stats())
+        step = 0.2 * np.random.default_rng(2).normal(size=pb.free.size)
+        e, lam = _stretched_slack(pb, it, step)
+        fr, off = starting_fronts(pb, it, step)
+        pb.tangent(it.x, it.ev)
+        out[name] = (e, lam, fr, off, pb.warm_start(it.ev, 0.01 * step))
+    (e0, lam0, f0, o0, w0), (e1, lam1, f1, o1, w1) = out["numpy"], out["numba"]
+    assert e0.size > 5 and f0.size > 5 and not np.array_equal(w0, it.ev.l_p)
+    np.testing.assert_array_equal(e1, e0)
+    np.testing.assert_allclose(lam1, lam0, rtol=1e-14)
+    np.testing.assert_array_equal(f1, f0)
+    np.testing.assert_allclose(o1, o0, rtol=1e-10, atol=1e-14 * np.abs(o0).max())
+    np.testing.assert_allclose(w1, w0, rtol=1e-12, atol=1e-14)
