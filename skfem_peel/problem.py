@@ -416,14 +416,14 @@ class Problem:
         stopped = none if stopped is None else np.asarray(stopped)
         last = self._last
         if TAUT_UPDATE and last is not None and last[0]() is ev and last[1]() is x \
-                and np.all(np.isin(last[2], taut)) and np.all(np.isin(last[4], fronts)) \
-                and np.all(np.isin(last[5], stopped)):
+                and _subset(last[2], taut) and _subset(last[4], fronts) \
+                and _subset(last[5], stopped):
             # the same iterate with more members taut or fronts moving or
             # stopped: only their blocks change (eq. 26's rates of the others
             # stay), in the last tangent itself
-            K = self._with_taut(ev, last[3], np.setdiff1d(taut, last[2]))
-            K = self._with_fronts(x, ev, K, np.setdiff1d(fronts, last[4]))
-            K = self._with_fronts(x, ev, K, np.setdiff1d(stopped, last[5]), sign=-1.0)
+            K = self._with_taut(ev, last[3], _added(taut, last[2]))
+            K = self._with_fronts(x, ev, K, _added(fronts, last[4]))
+            K = self._with_fronts(x, ev, K, _added(stopped, last[5]), sign=-1.0)
             self._last = (last[0], last[1], taut, K, fronts, stopped)
             return K
         K = self._assemble(x, ev, taut, fronts, stopped)
@@ -720,6 +720,28 @@ class Problem:
         if N.size and N[el] < -max(tol, 1e-3 * self.force_scale(ev)):
             return el
         return None
+
+
+def _increasing(a: np.ndarray) -> bool:
+    """Whether ``a`` is strictly increasing (so sorted and without repeats)."""
+    return bool(a.size < 2 or np.all(a[1:] > a[:-1]))
+
+
+def _subset(a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether every index of ``a`` is in ``b``; without sorting where both
+    are strictly increasing (the remodels' index sets, made by ``union1d``
+    and by scans in index order: NumPy's set routines sort them again)."""
+    if a.size == 0:
+        return True
+    return bool(np.all(np.isin(a, b, assume_unique=_increasing(a) and _increasing(b))))
+
+
+def _added(b: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """The indices of ``b`` not in ``a``, sorted (``np.setdiff1d``), without
+    sorting where both are strictly increasing."""
+    if a.size == 0 and _increasing(b):
+        return b
+    return np.setdiff1d(b, a, assume_unique=_increasing(a) and _increasing(b))
 
 
 def _dof_comp_node(dof, dofs):
