@@ -649,10 +649,11 @@ def sym_matvec(indptr, indices, data, v, y):  # pragma: no cover - compiled
 
 
 @_jit
-def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cover - compiled
+def second_order_forces(F_step, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cover - compiled
     """The forces ``k |du_perp|^2 / (2 l)`` along every member that the
-    nodal moves ``D`` add at second order (``du_perp`` the relative move
-    across the member), assembled at the free nodes (``R[fpos[node]]``)."""
+    step adds at second order (``F_step``: its move of every free node,
+    ``(nfn, 3)``; ``du_perp`` the relative move across the member),
+    assembled at the free nodes (``R[fpos[node]]``)."""
     R[:] = 0.0
     nv = np.empty(3)
     for e in range(t0.size):
@@ -664,7 +665,13 @@ def second_order_forces(D, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: no cov
             continue
         inv_l = 1.0 / l[e]
         _unit(nv, e, a, b, inv_l, n, x, lean)
-        r0, r1, r2 = D[0, b] - D[0, a], D[1, b] - D[1, a], D[2, b] - D[2, a]
+        r0 = r1 = r2 = 0.0
+        if fb >= 0:
+            r0, r1, r2 = F_step[fb, 0], F_step[fb, 1], F_step[fb, 2]
+        if fa >= 0:
+            r0 -= F_step[fa, 0]
+            r1 -= F_step[fa, 1]
+            r2 -= F_step[fa, 2]
         along = r0 * nv[0] + r1 * nv[1] + r2 * nv[2]
         F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) * inv_l
         for c in range(3):

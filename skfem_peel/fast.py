@@ -264,14 +264,15 @@ def sym_matvec(U, v):
     return y
 
 
-def second_order_forces(ms, D, k, pattern):
-    """:meth:`skfem_peel.problem.Problem.second_order_forces` in one pass,
-    compiled: the forces at the free nodes, ``(nfn, 3)``."""
+def second_order_forces(ms, du, k, pattern):
+    """:meth:`skfem_peel.problem.Problem.second_order_forces` of the step
+    ``du`` (free DOFs) in one pass, compiled: the forces at the free nodes,
+    ``(nfn, 3)``."""
     none = np.empty((3, 0))
     n, x = (none, ms.geometry.x) if ms.lean else (np.ascontiguousarray(ms.n), none)
     R = np.empty((pattern.nfn, 3))
-    _kernels().second_order_forces(D, k, ms.l, n, x, ms.lean, pattern.t0, pattern.t1,
-                                   pattern.fpos, R)
+    _kernels().second_order_forces(pattern.node_array(du), k, ms.l, n, x, ms.lean,
+                                   pattern.t0, pattern.t1, pattern.fpos, R)
     return R
 
 

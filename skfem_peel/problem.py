@@ -551,14 +551,14 @@ class Problem:
         members modelled as taut, with ``dN/dl = EA / l*``)."""
         m = self.model
         ms = ev.ms
-        D = np.zeros((3, m.nnodes))
-        D.reshape(-1)[self.free_flat] = du
         k = ms.dN_dl.copy()
         if taut is not None and len(taut):
             k[taut] = self.EA[taut] / self.l_star(ev, taut)
         k[m.peel_elem[ev.moving]] = 0.0       # (the return map takes their stiffness)
         if fast.enabled(m.nelems) and self.pattern is not None:   # one compiled pass
-            return self.pattern.at_free_dofs(fast.second_order_forces(ms, D, k, self.pattern))
+            return self.pattern.at_free_dofs(fast.second_order_forces(ms, du, k, self.pattern))
+        D = np.zeros((3, m.nnodes))
+        D.reshape(-1)[self.free_flat] = du
         rel = np.take(D, m.t[1], axis=1) - np.take(D, m.t[0], axis=1)
         along = np.einsum('ij,ij->j', rel, ms.n)
         dl2 = 0.5 * (np.einsum('ij,ij->j', rel, rel) - along ** 2) / ms.l

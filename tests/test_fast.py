@@ -713,7 +713,7 @@ def test_fused_evaluation_at_rest_length_is_taut(formulation, kernel):
 def test_step_scans_match_numpy(partial, kernel):
     """The scans that read a step at the free nodes — the slack members it
     stretches, the fronts it starts, the linearized peel lengths of the next
-    trial — compiled (the step laid out per free node,
+    trial, its second-order forces — compiled (the step laid out per free node,
     ``Pattern.node_array``) and in NumPy (per DOF) find the same, also where
     free nodes have a prescribed component (the layout is then filled, 0 at
     those components)."""
@@ -747,8 +747,10 @@ def test_step_scans_match_numpy(partial, kernel):
         e, lam = _stretched_slack(pb, it, step)
         fr, off = starting_fronts(pb, it, step)
         pb.tangent(it.x, it.ev)
-        out[name] = (e, lam, fr, off, pb.warm_start(it.ev, 0.01 * step))
-    (e0, lam0, f0, o0, w0), (e1, lam1, f1, o1, w1) = out["numpy"], out["numba"]
+        f2 = pb.second_order_forces(it.ev, step, e[:5])
+        out[name] = (e, lam, fr, off, pb.warm_start(it.ev, 0.01 * step), f2)
+    (e0, lam0, f0, o0, w0, s0), (e1, lam1, f1, o1, w1, s1) = out["numpy"], out["numba"]
+    np.testing.assert_allclose(s1, s0, rtol=1e-9, atol=1e-12 * np.abs(s0).max())
     assert e0.size > 5 and f0.size > 5 and not np.array_equal(w0, it.ev.l_p)
     np.testing.assert_array_equal(e1, e0)
     np.testing.assert_allclose(lam1, lam0, rtol=1e-14)
