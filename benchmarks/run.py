@@ -179,6 +179,10 @@ def main(argv=None):
     ap.add_argument("--report-only", action="store_true",
                     help="only regenerate RESULTS.md and the figures from results.json")
     a = ap.parse_args(argv)
+    if a.baseline_tree is not None and not (Path(a.baseline_tree) / "benchmarks"
+                                            / "scaling.py").is_file():
+        ap.error(f"--baseline-tree {a.baseline_tree}: no benchmarks/scaling.py there "
+                 "(expected a checkout of this project, e.g. a git worktree)")
     out = Path(a.out) if a.out else (HERE / "quick" if a.quick else HERE)
     out.mkdir(parents=True, exist_ok=True)
     if a.report_only:

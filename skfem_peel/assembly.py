@@ -164,8 +164,8 @@ class Pattern:
         nodes, 0 at prescribed DOFs (the inverse of :meth:`at_free_dofs`): a
         read-only view of ``v`` when every free node has three free DOFs.  A
         compiled scan then reads a node's move with one indirection (``fpos``)
-        instead of three (``fpos``, ``node_dofs``, ``v``): at 350 k members the
-        scan of the slack members went from 5.2 to 0.7 ms."""
+        instead of three (``fpos``, ``node_dofs``, ``v``; docs/solver.md,
+        *Large models*)."""
         v = np.ascontiguousarray(v, dtype=float)
         if self.free_slots is None:
             F = v.reshape(self.nfn, 3)
