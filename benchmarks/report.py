@@ -23,7 +23,10 @@ TEMPLATE = HERE / "RESULTS.template.md"
 SECTION = re.compile(r"^<!-- section: ([\w ]+) -->\n", re.M)
 FL = common.FLOOR_NS_PER_MEMBER
 #: The iteration-cost issue's targets: ns per member per Newton iteration at
-#: the largest size of each window, and the fitted exponent over N >= 10^5.
+#: the largest size of each window, and the fitted exponent over the large
+#: sizes (from :data:`BIG`: 87 381 members and up, three sizes, where the
+#: issue says N >= 10^5, which holds two of them; both are reported).
+BIG = 8e4
 TARGET = {"onset": 3 * FL, "peeling": 300.0}
 EXPONENT = 1.05
 CALLS = ("member_state", "internal_forces", "tangent_blocks", "Pattern.assemble",
@@ -131,11 +134,16 @@ def windows(sc, path):
         goals.append((f"time per Newton iteration <= {T:g} ns/member ({T / FL:.0f}x the floor "
                       f"of {FL:g}): {b}, {proto} window", f"{x:.0f} ns/member at N = {g(N)} = "
                       f"{x / FL:.1f}x the floor", "met" if x <= T else f"missed by {x / T:.2f}x"))
-        e, el = (scaling_fit([r for r in runs if r["members"] >= n]) for n in (1e3, 8e4))
+        e, el, e5 = (scaling_fit([r for r in runs if r["members"] >= n])
+                     for n in (1e3, BIG, 1e5))
         if e is not None:
+            big = [r["members"] for r in runs if r["members"] >= BIG]
             fits.append((f"cost per iteration linear in N: {b}, {proto} window",
                          f"fitted exponent {e:.2f} over N >= 10^3"
-                         + (f", {el:.2f} over N >= 10^5" if el is not None else ""),
+                         + (f", {el:.2f} over N = {g(big[0])} to {g(big[-1])}"
+                            if el is not None else "")
+                         + (f" ({e5:.2f} over N >= 10^5 alone, {len(big) - 1} sizes)"
+                            if e5 is not None and len(big) > 2 else ""),
                          f"met (<= {EXPONENT:g})" if (e if el is None else el) <= EXPONENT
                          else f"missed (> {EXPONENT:g})"))
         if proto == "onset" and (best is None or x < best[0]):
@@ -250,7 +258,7 @@ def baseline(sc, b=None):
 def operations(sc):
     """Cost of one operation (QDLDL runs, N >= 10^4) against N, per window:
     the issue's 'cost of one evaluation, assembly and solve', apart from how
-    many of them an iteration takes; the fitted exponents over N >= 10^5."""
+    many of them an iteration takes; the fitted exponents over N >= :data:`BIG`."""
     table, fits = [], []
     for proto in ("onset", "peeling"):
         runs = [r for r in ok_runs(sc, "qdldl", proto) if r["members"] >= 1e4]
@@ -260,7 +268,7 @@ def operations(sc):
             table.append((proto, g(N), *[f"{oc[op][1]:.2f}" for op, _ in OPS],
                           *[ns(oc[op][0], N) if oc[op][0] else "–" for op, _ in OPS],
                           ns(m["per_iteration"], N)))
-        big = [r for r in runs if r["members"] >= 8e4]
+        big = [r for r in runs if r["members"] >= BIG]
         if len(big) >= 2:
             ex = []
             for op, _ in OPS:
