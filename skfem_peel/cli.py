@@ -118,7 +118,7 @@ def cmd_run(args):
 
     from . import __version__, solve
     from .provenance import provenance
-    from .stream import RunDirectory, series_width
+    from .stream import DirectoryInUse, RunDirectory, series_width
 
     base = dict(title=settings["title"], scene=str(src), output=str(out),
                 skfem_peel_version=__version__, solver=solver, units=settings["units"],
@@ -127,6 +127,8 @@ def cmd_run(args):
                           width=series_width(solver.get("increments")), status=base)
     try:
         writer.start(text, src.suffix if src.suffix in (".toml", ".json") else ".toml")
+    except DirectoryInUse as exc:
+        raise CLIError(str(exc)) from None
     except OSError as exc:
         raise CLIError(f"{out}: cannot write the output directory: {exc}") from None
     progress = Progress(model, solver["increments"], args.quiet,
@@ -134,28 +136,42 @@ def cmd_run(args):
 
     def terminate(signum, frame):
         raise Terminated()
+
+    def hold():
+        """Ctrl-C and SIGTERM are ignored while the last files are written
+        (a second press would cut them short)."""
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    old_int = signal.getsignal(signal.SIGINT) or signal.default_int_handler
     old_term = signal.signal(signal.SIGTERM, terminate)
     try:
-        result = solve(model, callback=progress, on_row=writer, **solver)
-    except (KeyboardInterrupt, Terminated) as exc:
+        try:
+            result = solve(model, callback=progress, on_row=writer, **solver)
+        except (KeyboardInterrupt, Terminated) as exc:
+            hold()
+            progress.close()
+            how = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else \
+                "terminated (SIGTERM)"
+            writer.abort("interrupted", how)
+            print(f"skfem-peel: {how}; increments 0..{max(writer.rows_written - 1, 0)} are "
+                  f"in {out}", file=sys.stderr)
+            return EXIT_INTERRUPTED
+        except SceneError as exc:
+            hold()
+            writer.abort("error", str(exc))
+            raise CLIError(str(exc)) from None
+        except Exception as exc:
+            hold()
+            writer.abort("error", f"internal error: {type(exc).__name__}: {exc}")
+            raise
+        hold()
         progress.close()
-        how = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else \
-            "terminated (SIGTERM)"
-        writer.abort("interrupted", how)
-        print(f"skfem-peel: {how}; increments 0..{max(writer.rows_written - 1, 0)} are "
-              f"in {out}", file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except SceneError as exc:
-        writer.abort("error", str(exc))
-        raise CLIError(str(exc)) from None
-    except Exception as exc:
-        writer.abort("error", f"internal error: {type(exc).__name__}: {exc}")
-        raise
+        status = writer.finish(result)
     finally:
         progress.close()
+        signal.signal(signal.SIGINT, old_int)
         signal.signal(signal.SIGTERM, old_term)
 
-    status = writer.finish(result)
     code = EXIT_OK if result.ok else EXIT_STOPPED
     problems = []
     if output["xdmf"]:
@@ -175,8 +191,23 @@ def cmd_run(args):
     if output["render"] and output["vtk"]:
         try:
             from .render import render_series
-            pngs = render_series(out / status["files"]["series"], output["render"],
-                                 out / "render", output["render_scalar"])
+            if output["every"] > 1 and result.store == "full":
+                # (the series holds every every-th increment: render from the result)
+                import tempfile
+
+                from .vtk import write_vtk
+                with tempfile.TemporaryDirectory() as tmp:
+                    n = result.n_increments
+                    rows = [k if k >= 0 else n + 1 + k for k in output["render"]]
+                    bad = [k for k, r in zip(output["render"], rows) if not 0 <= r <= n]
+                    if bad:
+                        raise ValueError(f"increment {bad[0]} is not in the run "
+                                         f"(0..{n})")
+                    pvd = write_vtk(result, Path(tmp) / output["prefix"], rows)
+                    pngs = render_series(pvd, rows, out / "render", output["render_scalar"])
+            else:
+                pngs = render_series(out / status["files"]["series"], output["render"],
+                                     out / "render", output["render_scalar"])
             status["files"]["render"] = [str(p.relative_to(out)) for p in pngs]
         except (ImportError, ValueError, RuntimeError) as exc:
             problems.append(f"no render: {exc}")
@@ -320,8 +351,18 @@ class _Version(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """Argument errors as one line, ``skfem-peel: error: ...`` (exit 2), as
+    every other input error, not argparse's usage text."""
+
+    def error(self, message):
+        print(f"skfem-peel: error: {one_line(message)} (see '{self.prog} -h')",
+              file=sys.stderr)
+        self.exit(EXIT_INPUT)
+
+
 def build_parser():
-    p = argparse.ArgumentParser(
+    p = _Parser(
         prog="skfem-peel",
         description="Simultaneous peeling of thin elastic strip networks "
                     "(Özdemir 2017): run scene files, plot and render results.")
@@ -386,7 +427,11 @@ def main(argv=None):
         print("skfem-peel: error: --every must be a positive integer", file=sys.stderr)
         return EXIT_INPUT
     try:
-        return args.func(args)
+        code = args.func(args)
+        if code == EXIT_INTERRUPTED and argv is None:
+            import signal                # (the process ends now: later presses are moot)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        return code
     except CLIError as exc:
         print(f"skfem-peel: error: {one_line(exc)}", file=sys.stderr)
         return exc.code

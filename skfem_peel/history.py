@@ -45,16 +45,22 @@ def column_label(name: str) -> str:
     return "_" + out if out[:1].isdigit() else out
 
 
+def _named(name, fallback):
+    """``column_label(name)``, or ``fallback`` where the name has no letter
+    or digit of ``A-Za-z0-9`` left (a Greek name, a blank one)."""
+    lab = column_label(name) if name else ""
+    return lab if re.search(r"[A-Za-z0-9]", lab) else fallback
+
+
 def node_labels(model, nodes):
     """Column labels of ``nodes``: the node name, else ``node<id>``."""
-    return _unique([column_label(model.node_names[n]) if n < model.n_user_nodes
-                    and model.node_names[n] else f"node{n}" for n in nodes])
+    return _unique([_named(model.node_names[n] if n < model.n_user_nodes else "",
+                           f"node{n}") for n in nodes])
 
 
 def strip_labels(model, strips):
     """Column labels of ``strips``: the strip name, else ``strip<id>``."""
-    return _unique([column_label(model.strip_names[s]) if model.strip_names[s]
-                    else f"strip{s}" for s in strips])
+    return _unique([_named(model.strip_names[s], f"strip{s}") for s in strips])
 
 
 def prescribed_data(result):

@@ -25,6 +25,12 @@ from .units import label
 MAX_CURVES = 40
 
 
+def _shown(text: str) -> str:
+    """A column label as a legend entry: matplotlib leaves out entries that
+    begin with ``_`` (``_2nd``, the column of a strip named ``2nd``)."""
+    return text.lstrip("_") or text
+
+
 def _moving_nodes(hist):
     """Labels of prescribed nodes whose displacement is not identically zero,
     in column order."""
@@ -95,7 +101,7 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
     fig, ax = figure()
     for lab in nodes:
         ax.plot(_magnitude(hist, lab, "u"), _magnitude(hist, lab, "R"),
-                ".-", ms=3, lw=1.2, label=lab)
+                ".-", ms=3, lw=1.2, label=_shown(lab))
     ax.set_xlabel(label("displacement |u| of " + (nodes[0] if len(nodes) == 1
                                                    else "each prescribed node"),
                         "length", units))
@@ -113,7 +119,7 @@ def plot_history(source, out_dir=None, dpi=150, units=None):
         u = _magnitude(hist, nodes[0], "u")
         if len(lp_cols) <= MAX_CURVES:
             for c in lp_cols:
-                ax.plot(u, hist[c], lw=1.2, label=c[:-len("_l_p")])
+                ax.plot(u, hist[c], lw=1.2, label=_shown(c[:-len("_l_p")]))
         else:                     # many strips: their spread, not a curve each
             L = np.column_stack([hist[c] for c in lp_cols])
             q = np.percentile(L, [0, 10, 50, 90, 100], axis=1)

@@ -98,10 +98,11 @@ class Scene:
         """Set the substrate plane (point on it, normal pointing to the strips)."""
         p = vector(point, "substrate point")
         nrm = vector(normal, "substrate normal")
-        length = np.linalg.norm(nrm)
-        if length == 0:
+        big = float(np.max(np.abs(nrm)))
+        if big == 0:
             raise SceneError("substrate normal is the zero vector")
-        self.substrate_point, self.substrate_normal = p, nrm / length
+        nrm = nrm / big                            # (scaled first: 1e-300 does not underflow)
+        self.substrate_point, self.substrate_normal = p, nrm / np.linalg.norm(nrm)
 
     def add_node(self, X: ArrayLike, name: Optional[str] = None) -> int:
         """Add a junction point at reference position ``X``; returns its id.
@@ -284,11 +285,12 @@ class Scene:
         inodes = self._check_nodes(nodes_arr, what)
         X_e = vectors(fronts, n, f"{what(0)}: front")
         npv = vectors(n_p, n, f"{what(0)}: n_p")
-        norm = np.sqrt(np.sum(npv ** 2, axis=0))
-        zero = np.nonzero(norm == 0)[0]
+        big = np.max(np.abs(npv), axis=0)
+        zero = np.nonzero(big == 0)[0]
         if zero.size:
             raise SceneError(f"{what(zero[0])}: n_p is the zero vector")
-        npv = npv / norm
+        npv = npv / big                            # (scaled first: 1e-300 does not underflow)
+        npv = npv / np.sqrt(np.sum(npv ** 2, axis=0))
         scale = self.scale(X_e)
         dist = (X_e - self.substrate_point[:, None]).T @ self.substrate_normal
         off = np.nonzero(np.abs(dist) > self.tol * scale)[0]

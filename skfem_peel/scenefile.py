@@ -45,6 +45,11 @@ OUTPUT_KEYS = {"vtk": ("bool", True), "xdmf": ("bool", False), "prefix": ("str",
 FREE = "free"
 #: Largest scene file read (bytes): larger networks are built in Python.
 MAX_FILE_BYTES = 64 * 2**20
+#: Peak bytes of parsing per byte of a scene file, before the scene is built
+#: (Python objects of every key and number; measured 31-47 for TOML tables
+#: of many nodes, 11 for JSON), checked against the memory available or the
+#: cap ``SKFEM_PEEL_MAX_MEMORY`` before the file is parsed.
+PARSE_BYTES_PER_BYTE = {".json": 16, ".toml": 48}
 #: Largest ``segments`` of one strip (the memory estimate of the whole scene
 #: is checked as well, see :mod:`skfem_peel.limits`).
 MAX_SEGMENTS = 10**8
@@ -485,19 +490,39 @@ def _no_duplicates(pairs):
 
 def parse(path):
     """Read and parse a scene file; returns ``(data, text, is_toml)``."""
+    import stat as st_
+
+    from .limits import Estimate, require
+
     path = Path(path)
+    suffix = path.suffix.lower()
     try:
-        size = path.stat().st_size
+        info = path.stat()
+        if not st_.S_ISREG(info.st_mode):
+            raise SceneFileError(path, "not a regular file (a directory, device, pipe or "
+                                 "socket): give the path of a scene file")
+        size = info.st_size
         if size > MAX_FILE_BYTES:
             raise SceneFileError(path, f"the file is {size / 2**20:,.0f} MiB; scene files "
                                  f"are limited to {MAX_FILE_BYTES / 2**20:,.0f} MiB "
                                  "(build larger networks in Python)")
-        text = path.read_text(encoding="utf-8")
+        try:
+            require(Estimate({"parse": size * PARSE_BYTES_PER_BYTE.get(suffix, 48)}),
+                    "reading the file", "build large networks in Python")
+        except SceneError as exc:
+            raise SceneFileError(path, str(exc)) from None
+        with open(path, "rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)         # (it may have grown since)
+        if len(raw) > MAX_FILE_BYTES:
+            raise SceneFileError(path, f"the file is over {MAX_FILE_BYTES / 2**20:,.0f} "
+                                 "MiB; scene files are limited to that (build larger "
+                                 "networks in Python)")
+        text = raw.decode("utf-8")
+        del raw
     except FileNotFoundError:
         raise SceneFileError(path, "no such file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SceneFileError(path, f"cannot read: {exc}") from None
-    suffix = path.suffix.lower()
     if suffix == ".json":
         try:
             return json.loads(text, object_pairs_hook=_no_duplicates), text, False
@@ -507,6 +532,9 @@ def parse(path):
         except RecursionError:
             raise SceneFileError(path, "invalid JSON: nested too deeply") from None
         except ValueError as exc:
+            if "integer string conversion" in str(exc):        # (Python's own advice: not ours)
+                raise SceneFileError(path, "invalid JSON: an integer of more than "
+                                     f"{sys.get_int_max_str_digits()} digits") from None
             raise SceneFileError(path, f"invalid JSON: {exc}") from None
     if suffix not in (".toml", ""):
         raise SceneFileError(path, f"unknown scene file type '{suffix}': use .toml or .json")

@@ -4,7 +4,11 @@
 solve it moves the files of an earlier run in the directory into
 ``previous/`` (so two runs never mix and nothing is deleted before it is
 replaced) and writes ``status.json`` ("running", with the process id and the
-provenance).  After every stored increment (``solve(..., on_row=...)``) it
+provenance).  A directory that a live run is writing (its ``status.json``
+says "running" with the id of a process that exists on this machine) is
+refused (:class:`DirectoryInUse`).  An earlier run that did not finish (killed:
+still "running"; interrupted) does not push out a finished run kept in
+``previous/``: it goes to ``previous-unfinished/`` instead.  After every stored increment (``solve(..., on_row=...)``) it
 appends the row to ``history.csv`` (flushed) and writes that increment's
 ``.vtu`` (every ``every``-th, through a temporary file renamed into place);
 the ``.pvd`` and ``status.json`` are rewritten atomically at most every
@@ -33,6 +37,41 @@ RUN_FILES = ("history.csv", "status.json", "result.npz", "force-displacement.png
              "peel-lengths.png")
 
 
+class DirectoryInUse(RuntimeError):
+    """The run directory belongs to a run that is still going."""
+
+
+#: Statuses of a run that did not finish (a killed run still says "running").
+UNFINISHED = ("running", "interrupted")
+
+
+def _status_of(folder: Path) -> Optional[dict]:
+    """``folder/status.json``, or None where there is none or it is unreadable."""
+    import json
+    try:
+        d = json.loads((folder / "status.json").read_text())
+    except (OSError, ValueError):
+        return None
+    return d if isinstance(d, dict) else None
+
+
+def live_pid(status: Optional[dict]) -> Optional[int]:
+    """The process id of the run ``status`` describes if it says "running"
+    and that process exists (on this machine), else None."""
+    if not status or status.get("status") != "running":
+        return None
+    pid = status.get("pid")
+    if not isinstance(pid, int) or isinstance(pid, bool) or pid <= 0 or pid == os.getpid():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except (PermissionError, OSError):
+        return pid                     # (exists, another user's)
+    return pid
+
+
 def earlier_run(out: Path) -> list:
     """Files and folders of an earlier run in ``out``: the names of
     :data:`RUN_FILES`, any ``.pvd`` / ``.vtu`` series, ``scene.toml`` /
@@ -41,7 +80,7 @@ def earlier_run(out: Path) -> list:
         return []
     found = []
     for p in out.iterdir():
-        if p.name == "previous":
+        if p.name in ("previous", "previous-unfinished"):
             continue
         if p.is_file() and (p.name in RUN_FILES or p.suffix in (".pvd", ".vtu", ".xdmf")
                             or p.name in ("scene.toml", "scene.json")
@@ -75,10 +114,19 @@ class RunDirectory:
     def start(self, scene_text: Optional[str] = None, scene_suffix: str = ".toml"):
         """Make the directory, move an earlier run into ``previous/``, write
         the scene copy and ``status.json`` ("running")."""
+        pid = live_pid(_status_of(self.out))
+        if pid is not None:
+            raise DirectoryInUse(f"{self.out}: a run (process {pid}) is writing it; wait "
+                                 "for it to end or choose another output directory")
         self.out.mkdir(parents=True, exist_ok=True)
         old = earlier_run(self.out)
         if old:
             prev = self.out / "previous"
+            mine = _status_of(self.out)
+            kept = _status_of(prev) if prev.is_dir() else None
+            if ((mine is None or mine.get("status") in UNFINISHED)
+                    and kept is not None and kept.get("status") not in UNFINISHED):
+                prev = self.out / "previous-unfinished"    # (a finished run stays)
             if prev.exists():
                 shutil.rmtree(prev)          # two runs back: the last one replaced it
             prev.mkdir()
@@ -130,7 +178,8 @@ class RunDirectory:
             self.base, status=status, pid=os.getpid(),
             updated=time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             elapsed_seconds=time.perf_counter() - self.t0, files=self._files(),
-            **({"previous_run": "previous/"} if self.previous else {}), **fields))
+            **({"previous_run": f"{self.previous.name}/"} if self.previous else {}),
+            **fields))
 
     # -- at the end -------------------------------------------------------------------
     def _close(self, interrupted: bool = False):
@@ -179,9 +228,10 @@ class RunDirectory:
         fields = dict(result_status(result), **extra)
         fields["files"] = self._files()
         fields["elapsed_seconds"] = time.perf_counter() - self.t0
-        if self.previous is not None and self.previous.exists():
-            shutil.rmtree(self.previous)
-            self.previous = None
+        for name in ("previous", "previous-unfinished"):       # this run replaces them
+            if (self.out / name).is_dir():
+                shutil.rmtree(self.out / name)
+        self.previous = None
         write_status(self.out / "status.json", **dict(self.base, **fields))
         return fields
 
@@ -190,16 +240,23 @@ class RunDirectory:
         where and why it stopped."""
         if self.result is not None:          # the result file says so too
             self.result.status, self.result.message = status, message
+        kept = None
         try:
-            self._close(interrupted=True)
+            kept = self._close(interrupted=True)
         except Exception as exc:            # the run's own error is the one to report
             message += f" (and writing the last files failed: {exc})"
         done = max(self.rows_written - 1, 0)
-        fields = dict(status=status, message=message + (
+        fields = {}
+        if kept is not None:                 # what was reached (t, events)
+            try:
+                fields.update(result_status(kept))
+            except Exception:               # (a status line only: never in the way)
+                pass
+        fields.update(status=status, message=message + (
             f"; increments 0..{done} are in {self.out}" if self.rows_written else ""),
             completed_increments=done, files=self._files())
         if self.previous is not None:
-            fields["previous_run"] = "previous/"
+            fields["previous_run"] = f"{self.previous.name}/"
         write_status(self.out / "status.json", **dict(
             self.base, **fields, elapsed_seconds=time.perf_counter() - self.t0))
 

@@ -246,3 +246,35 @@ def test_render_series_shares_one_view_and_animates(case_run, tmp_path):
                  "--size", "160", "120", "--gif", str(gif), "-q"]) == 0
     assert len(imageio.mimread(gif)) == 3
     assert main(["render", str(out), "--fps", "0", "-q"]) == 2
+
+
+def test_run_renders_increments_between_the_stored_vtus(tmp_path):
+    """``output.every = 30`` keeps every 30th ``.vtu``; ``run --render
+    0,50,-1`` renders increment 50 all the same, from the result."""
+    pytest.importorskip("pyvista")
+    scene = tmp_path / "every.toml"
+    scene.write_text(CASE_III.read_text().replace("[output]", "[output]\nevery = 30"))
+    assert "every = 30" in scene.read_text()
+    out = tmp_path / "run"
+    p = cli("run", scene, "-o", out, "-n", 100, "-q", "--render", "0,50,-1")
+    assert p.returncode == 0, p.stderr
+    assert sorted(f.name for f in (out / "render").iterdir()) == [
+        "peel_0000.png", "peel_0050.png", "peel_0100.png"]
+    assert not (out / "peel_0050.vtu").exists()
+    _png_checks(out / "render" / "peel_0050.png")
+
+
+def test_names_without_ascii_letters_get_strip_and_node_columns(tmp_path):
+    """Strips named in Greek only: columns ``strip0_l_p``, ``strip1_l_p``
+    (their names would both be ``_``), the legend of the peel-length plot
+    not empty, no warning on stderr."""
+    text = CASE_III.read_text()
+    scene = tmp_path / "greek.toml"
+    scene.write_text(text.replace('name = "left"', 'name = "α"').replace(
+        'name = "right"', 'name = "β"'))
+    assert "α" in scene.read_text() and "β" in scene.read_text()
+    out = tmp_path / "run"
+    p = cli("run", scene, "-o", out, "-n", 5, "-q")
+    assert p.returncode == 0 and p.stderr == "", p.stderr
+    names = (out / "history.csv").read_text().splitlines()[0].split(",")
+    assert "strip0_l_p" in names and "strip1_l_p" in names

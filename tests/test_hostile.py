@@ -3,6 +3,7 @@ failure — a hang, a memory blow-up, a traceback, a misleading message — and
 checks the contract: one clear line naming the item, exit status 2, nothing
 written or deleted.  The command line runs in-process (``cli.main``)."""
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -332,3 +333,65 @@ def test_an_internal_error_is_one_line_and_recorded(tmp_path, capsys, monkeypatc
     monkeypatch.setenv("SKFEM_PEEL_DEBUG", "1")
     with pytest.raises(ZeroDivisionError):
         main(["run", str(tmp_path / "scene.toml"), "-o", str(d), "-q"])
+
+
+def test_argument_errors_are_one_line(capsys):
+    """argparse's own errors (a bad type, an unknown command) are the one
+    line of every input error, exit 2."""
+    from skfem_peel.cli import main
+    for argv, needle in ((["run", "x.toml", "-n", "abc"], "invalid int value: 'abc'"),
+                         (["run", "x.toml", "--render", "abc"], "expected increment numbers"),
+                         (["bogus"], "invalid choice: 'bogus'")):
+        with pytest.raises(SystemExit) as exc:
+            main(argv)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert err.startswith("skfem-peel: error: ") and err.count("\n") == 1, err
+        assert needle in err
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs FIFOs")
+def test_a_device_or_a_pipe_is_not_read(tmp_path, capsys):
+    """/dev/zero behind a scene file's name, or a FIFO nobody writes: one
+    line, exit 2, at once (no endless read, no hang)."""
+    from skfem_peel.cli import main
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    zero = tmp_path / "zero.toml"
+    zero.symlink_to("/dev/zero")
+    for path in (fifo, zero, tmp_path):
+        assert main(["check", str(path)]) == 2
+        err = capsys.readouterr().err
+        assert "not a regular file" in err and err.count("\n") == 1
+
+
+def test_parsing_a_file_is_held_to_the_memory_cap(tmp_path, capsys, monkeypatch):
+    """The memory of parsing a scene file is estimated from its size and
+    checked against the cap before the file is parsed."""
+    from skfem_peel.cli import main
+    f = tmp_path / "nodes.toml"
+    f.write_text("[nodes]\n" + "".join(f"n{i} = [{i}.0, 0.0, 1.0]\n" for i in range(20000)))
+    monkeypatch.setenv("SKFEM_PEEL_MAX_MEMORY", "1M")
+    assert main(["check", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "reading the file would need about" in err and "SKFEM_PEEL_MAX_MEMORY=1M" in err
+    monkeypatch.setenv("SKFEM_PEEL_MAX_MEMORY", "4G")
+    assert main(["check", str(f)]) == 2
+    assert "no strips" in capsys.readouterr().err
+
+
+def test_tiny_directions_normalize_and_huge_json_integers_are_named(tmp_path, capsys):
+    """An ``n_p`` of ``[1e-300, 0, 0]`` is a direction (its norm, summed
+    unscaled, underflows to 0); a JSON integer of 5 000 digits is refused in
+    one line without Python's advice on ``sys.set_int_max_str_digits``."""
+    s = sp.Scene()
+    a = s.add_node([0.0, 0.0, 1.0])
+    s.add_peeling_strip(a, [1.0, 0.0, 0.0], [1e-300, 0.0, 0.0], E=3.0, A=1.0, b=1.0, J=0.01)
+    np.testing.assert_array_equal(s.columns()["n_p"][:, 0], [1.0, 0.0, 0.0])
+    s.set_substrate([0.0, 0.0, 0.0], [0.0, 0.0, 1e-300])
+    np.testing.assert_array_equal(s.substrate_normal, [0.0, 0.0, 1.0])
+    f = tmp_path / "big.json"
+    f.write_text('{"nodes": {"a": [0, 0, ' + "1" * 5000 + "]}}")
+    assert main(["check", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "an integer of more than" in err and "set_int_max_str_digits" not in err

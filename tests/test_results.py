@@ -342,3 +342,78 @@ def test_peel_length_plot_of_many_strips_is_a_spread(tmp_path, monkeypatch):
     plot.plot_history(csv)
     assert bands == [f"all {n} strips (min to max)", "10 % to 90 %"]
     assert lines[-2:] == ["median", "mean"]
+
+
+def test_repeated_ctrl_c_still_writes_the_last_files(tmp_path):
+    """Ctrl-C pressed four times 10 ms apart: the later presses are ignored
+    while the last files are written — result file, status "interrupted"
+    with ``t_reached`` the last converged t, one line on stderr, no
+    traceback."""
+    d = tmp_path / "d"
+    p = _start(d, 200000, tmp_path)
+    _wait_for_rows(d, 30, p)
+    for _ in range(4):
+        p.send_signal(signal.SIGINT)
+        time.sleep(0.01)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and err.strip().count("\n") == 0, err
+    status = json.loads((d / "status.json").read_text())
+    assert status["status"] == "interrupted"
+    res = load_result(d)
+    assert res.n_increments == status["completed_increments"] >= 29
+    assert status["t_reached"] == pytest.approx(float(res.t[-1])) and res.t[-1] > 0
+
+
+def test_a_directory_a_live_run_writes_is_refused(tmp_path, capsys):
+    """A second run into the directory of a live one: exit 2, one line
+    naming the process, nothing of the live run touched (it goes on)."""
+    d = tmp_path / "d"
+    p = _start(d, 200000, tmp_path)
+    try:
+        _wait_for_rows(d, 5, p)
+        assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "3"]) == 2
+        err = capsys.readouterr().err
+        assert f"a run (process {p.pid}) is writing it" in err and err.count("\n") == 1
+        assert not (d / "previous").exists()
+        assert json.loads((d / "status.json").read_text())["pid"] == p.pid
+        assert p.poll() is None
+    finally:
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+
+
+def test_an_unfinished_run_does_not_push_out_a_finished_one(tmp_path):
+    """A finished run A kept in previous/, then a run B killed (SIGKILL:
+    its status.json still says "running", its process gone): the next run
+    moves B to previous-unfinished/ and keeps A in previous/; once that run
+    has finished, both go."""
+    from skfem_peel.stream import RunDirectory
+    d = tmp_path / "d"
+    assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "3"]) == 0   # A
+    assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "4"]) == 0   # replaces A
+    finished = (d / "history.csv").read_text()
+    p = _start(d, 200000, tmp_path)                                         # B
+    t0 = time.time()
+    while time.time() - t0 < 60 and p.poll() is None:       # (B's own rows, not A's)
+        try:
+            mine = json.loads((d / "status.json").read_text()).get("pid") == p.pid
+        except (OSError, ValueError):
+            mine = False
+        if mine and (d / "history.csv").read_text().count("\n") > 5:
+            break
+        time.sleep(0.1)
+    p.kill()
+    p.communicate(timeout=60)
+    assert json.loads((d / "status.json").read_text())["status"] == "running"
+    assert (d / "previous" / "history.csv").read_text() == finished
+    w = RunDirectory(d)
+    w.start()                                                               # the next run
+    assert (d / "previous" / "history.csv").read_text() == finished
+    assert json.loads((d / "previous-unfinished" / "status.json").read_text())[
+        "status"] == "running"
+    assert json.loads((d / "status.json").read_text())["previous_run"] == \
+        "previous-unfinished/"
+    w._csv.close()
+    assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "3"]) == 0
+    assert not (d / "previous").exists() and not (d / "previous-unfinished").exists()
