@@ -365,8 +365,19 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
         if tension_only:
             act = act and lam_lo > 1.0
         if not act:
-            return lo, False, phi_trial, True, ln, inv_ln, lam_lo, eps
-        if x == lo:                # the trial is the first iterate
+            if paper or not lam_lo > np.e:
+                return lo, False, phi_trial, True, ln, inv_ln, lam_lo, eps
+            # the criterion falls beyond lambda_e = e: where it is positive at
+            # e the front starts on the way there (peel.return_map)
+            l1 = _stretch_e(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0)
+            p1, g1, lam1, _, _, _ = _phi(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0,
+                                         ea, jb, l1, paper)
+            if not (p1 > 0 and l1 > lo):
+                return lo, False, phi_trial, True, ln, inv_ln, lam_lo, eps
+            lo = l1
+            x = l1
+            phi, g, lam, known = p1, g1, lam1, True
+        elif x == lo:              # the trial is the first iterate
             phi, g, lam, known = p_lo, g_lo, lam_lo, True
     for it in range(maxiter):
         if known:
@@ -395,6 +406,19 @@ def _return_one(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0, ea, jb, lo, pap
                 or (np.isfinite(hi) and hi - lo <= rtol * l_scale)):
             break
     return x, True, phi_trial, False, 1.0, 1.0, 1.0, 0.0
+
+
+@_inline
+def _stretch_e(xs0, xs1, xs2, Xe0, Xe1, Xe2, np0, np1, np2, l0):  # pragma: no cover - compiled
+    """The peel length at which a member stretched beyond ``lambda_e = e``
+    at its bound comes back to ``e`` (the larger root of ``|X_e + l_p n_p -
+    x_s|^2 = e^2 (l0 + l_p)^2``, a quadratic; its stretch falls with
+    ``l_p``): :func:`skfem_peel.peel.stretch_e`."""
+    d0, d1, d2 = Xe0 - xs0, Xe1 - xs1, Xe2 - xs2
+    e2 = np.e * np.e
+    B = 2.0 * (d0 * np0 + d1 * np1 + d2 * np2 - e2 * l0)
+    C = d0 * d0 + d1 * d1 + d2 * d2 - e2 * l0 * l0
+    return (B + np.sqrt(max(B * B + 4.0 * (e2 - 1.0) * C, 0.0))) / (2.0 * (e2 - 1.0))
 
 
 @_jit
@@ -586,6 +610,45 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, F,
         off[1, i] = r_n * n1 + r_q * q1
         off[2, i] = r_n * n2 + r_q * q2
     return count
+
+
+@_jit
+def ordinary_excess(x, t0, t1, inner, fpos, F, l0, EA, N, l, W):  # pragma: no cover - compiled
+    """Over the ordinary members ``inner`` (they end at no front): the sum
+    of ``W_e(x + step) - W_e(x) - (N n)_e . (step_b - step_a)`` (each
+    member's stored energy ``1/2 EA l0 (ln lambda_e)^2``, eq. 12, beyond
+    its linearization: ``F``, the move of every free node, ``(nfn, 3)``;
+    ``N``, ``l``, ``W`` the iterate's forces, lengths and energies), and the
+    sum of the magnitudes of its terms (its round-off scale)."""
+    s = 0.0
+    mag = 0.0
+    for j in range(inner.size):
+        e = inner[j]
+        a, b = t0[e], t1[e]
+        d0 = x[0, b] - x[0, a]
+        d1 = x[1, b] - x[1, a]
+        d2 = x[2, b] - x[2, a]
+        s0 = s1 = s2 = 0.0
+        fb, fa = fpos[b], fpos[a]
+        if fb >= 0:
+            s0, s1, s2 = F[fb, 0], F[fb, 1], F[fb, 2]
+        if fa >= 0:
+            s0 -= F[fa, 0]
+            s1 -= F[fa, 1]
+            s2 -= F[fa, 2]
+        if s0 == 0.0 and s1 == 0.0 and s2 == 0.0:
+            continue
+        ls = l0[e]
+        q0, q1, q2 = d0 + s0, d1 + s1, d2 + s2
+        lam = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2) / ls          # eq. 10 at x + step
+        w1 = 0.0
+        if lam > 1.0:
+            eps = np.log(lam)                                     # eq. 12
+            w1 = 0.5 * EA[e] * ls * eps * eps
+        lin = N[e] * (d0 * s0 + d1 * s1 + d2 * s2) / l[e]
+        s += w1 - W[e] - lin
+        mag += w1 + abs(W[e]) + abs(lin)
+    return s, mag
 
 
 @_jit

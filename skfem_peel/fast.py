@@ -240,6 +240,16 @@ def stretched_slack(problem, x, l_p, slack, step, skip=None):
     return idx[:c].copy(), lam[:c].copy()
 
 
+def ordinary_excess(problem, x, ev, W, step):
+    """:func:`skfem_peel.globalization.ordinary_excess`, compiled: one pass
+    over the ordinary members."""
+    p = problem.pattern
+    return _kernels().ordinary_excess(
+        _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), _unsigned(problem.inner),
+        p.fpos, p.node_array(step), _read_only(problem.model.l0), _read_only(problem.EA),
+        _read_only(ev.ms.N), _read_only(ev.ms.l), _read_only(W))
+
+
 def node_sums(fp, blocks, nfn):
     """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
     skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""

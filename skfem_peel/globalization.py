@@ -61,7 +61,7 @@ from . import fast
 from .errors import SolveError
 from .iterate import Iterate, Settings, Stats, iterate
 from .peel import phi_consistent
-from .problem import Problem, State
+from .problem import EPS, Problem, State
 from .truss import front_rates
 
 logger = logging.getLogger(__name__)
@@ -80,6 +80,11 @@ ANTICIPATE = True
 #: Whether a trial whose rejection the energy of the slack members it makes
 #: taut proves (:func:`certain_rejection`) is skipped, not evaluated.
 FORESEE = True
+#: Whether that proof also counts every ordinary member's energy change
+#: beyond its linearization (:func:`ordinary_excess`) where the slack
+#: members' energy alone does not prove it, and a trial so proven whose
+#: cut would be the smallest whatever its energy is not evaluated.
+FORESEE_EXCESS = True
 #: Whether the first direction models as moving the fronts it starts
 #: (:func:`starting_fronts`) and as taut the slack members it stretches
 #: (:func:`tautening`), recomputed up to ``PREDICT_ROUNDS`` times while any
@@ -372,7 +377,13 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
     while True:
         trial = None                # a rejected trial is not held while the next is made
         step = alpha * du
-        proof = certain_rejection(problem, it, step, merit) if alpha == 1.0 else None
+        proof = certain_rejection(problem, it, step, merit)
+        if proof is not None and alpha < 1.0:
+            if _smallest_cut(proof):         # (the cut its value would size)
+                stats.foreseen += 1
+                alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+                continue
+            proof = None                     # (its value sizes the cut: evaluated)
         if proof is None:
             trial = iterate(problem, state, problem.add_free(it.x, step), stats,
                             l_p0=problem.warm_start(it.ev, step))
@@ -414,6 +425,9 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
                         logger.debug("full step rejected; accepted with its second-"
                                      "order correction")
                         return soc
+            if trial is None and not (watchdog and WATCHDOG) and _smallest_cut(proof):
+                alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+                continue
             if trial is None:        # the cut is sized by the full step's value after all
                 stats.foreseen -= 1
                 trial = iterate(problem, state, problem.add_free(it.x, du), stats,
@@ -428,6 +442,14 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
         new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha), 0.5 * alpha)
                if dec < 0 else 0.5 * alpha)
         alpha = _cut(stats, merit, alpha, new)
+
+
+def _smallest_cut(proof: "Proof") -> bool:
+    """Whether the energy change that ``proof`` bounds below makes the cut
+    after its trial the smallest one, ``alpha / 10``, whatever its value:
+    the quadratic model's minimizer ``-dec alpha / (2 (dPhi - dec))`` is at
+    most that where ``dPhi >= -4 dec``."""
+    return proof.lower >= -4.0 * proof.dec
 
 
 def _cut(stats: Stats, merit, alpha: float, new: float) -> float:
@@ -449,8 +471,8 @@ class Proof(NamedTuple):
 
 def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
                       merit) -> Optional[Proof]:
-    """Proof that the energy merit rejects the trial ``it.x + step``, from
-    the slack members it makes taut, without evaluating it; else None.
+    """Proof that the energy merit rejects the trial ``it.x + step``
+    without evaluating it; else None.
 
     The reduced potential is convex while every ``lambda_e <= e``
     (:meth:`Problem.convex`), and a slack member's energy and force are zero,
@@ -459,30 +481,75 @@ def certain_rejection(problem: Problem, it: Iterate, step: np.ndarray,
     the stored energy ``1/2 EA l* (ln lambda_e)^2`` of the ordinary members
     the step makes taut (their lengths at ``x + step``: one pass over the
     slack members, no return map).  When ``W_taut > (1 - SIGMA) |g . step|``
-    the Armijo test cannot pass.  Returned then: the members the step makes
-    taut (peeling ones too, as the trial would show), ``g . step`` and the
+    the Armijo test cannot pass.  Where that does not prove it, every
+    ordinary member is counted exactly, its change beyond its first-order
+    part (:func:`ordinary_excess`, :data:`FORESEE_EXCESS`; one pass over the
+    ordinary members): ``Phi(x + step) - Phi(x) >= g . step + excess``, less
+    that sum's round-off.  Returned then: the members the step makes taut
+    (peeling ones too, as the trial would show), ``g . step`` and the
     bound.  Not with :data:`FORESEE` off, for the merits without a potential,
     with contact (trial positions are projected), nor where the energy change
     is below its round-off (the gradients decide there)."""
     ev = it.ev
     p = problem.pattern
     if (not FORESEE or merit.name != "energy" or problem.contact or p is None
-            or not ev.slack.any() or not problem.convex(ev)):
+            or not problem.convex(ev)):
         return None
     dec = float(it.g @ step)
     if dec >= 0 or -dec < 1e3 * it.noise():
         return None
     m = problem.model
-    e, lam = _stretched_slack(problem, it, step)          # eq. 10 at x + step
-    if e.size == 0:
+    e, lam = (_stretched_slack(problem, it, step) if ev.slack.any()      # eq. 10 at x + step
+              else (np.zeros(0, np.int64), np.zeros(0)))
+    if e.size:
+        ordinary = np.take(problem.peel_of, e) < 0
+        eo = e[ordinary]
+        W = float(np.sum(0.5 * np.take(problem.EA, eo) * np.take(m.l0, eo)
+                         * np.log(lam[ordinary]) ** 2))
+        if W > (1.0 - SIGMA) * -dec:
+            return Proof(e, dec, dec + W)
+    if not FORESEE_EXCESS or it.W is None:
         return None
-    ordinary = np.take(problem.peel_of, e) < 0
-    eo = e[ordinary]
-    W = float(np.sum(0.5 * np.take(problem.EA, eo) * np.take(m.l0, eo)
-                     * np.log(lam[ordinary]) ** 2))
-    if W <= (1.0 - SIGMA) * -dec:
+    # every ordinary member counted exactly: the change beyond g . step
+    excess, mag = ordinary_excess(problem, it, step)
+    lower = dec + excess - 64 * EPS * mag
+    if lower <= SIGMA * dec:
         return None
-    return Proof(e, dec, dec + W)
+    return Proof(e, dec, lower)
+
+
+def ordinary_excess(problem: Problem, it: Iterate, step: np.ndarray) -> tuple:
+    """The energy change of the ordinary members (those that end at no
+    front) along ``step`` beyond its first-order part, ``sum_e W_e(x +
+    step) - W_e(x) - (N n)_e . (step_b - step_a)`` (``W_e = 1/2 EA l0 (ln
+    lambda_e)^2``, eqs. 10-12, 0 when slack), and the sum of the magnitudes
+    of its terms (their round-off scale).
+
+    The terms are exact, whatever their sign; the peeling members' reduced
+    potentials are convex while ``lambda_e <= e`` (docs/formulation.md),
+    so their change is at least their first-order part.  With ``g . step``
+    holding every first-order part, ``Phi(x + step) - Phi(x) >= g . step +
+    excess``: a bound of :func:`certain_rejection` that counts the taut
+    members a step turns or stretches as well as the slack ones it makes
+    taut.  One pass over the ordinary members, no return map (compiled for
+    large models)."""
+    ev = it.ev
+    if fast.enabled(problem.model.nelems):
+        return fast.ordinary_excess(problem, it.x, ev, it.W, step)
+    m, p = problem.model, problem.pattern
+    assert p is not None and it.W is not None, "a step needs free DOFs and energies"
+    e = problem.inner
+    t0, t1 = m.t[0, e], m.t[1, e]
+    d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
+    s = p.end_values(step, t1) - p.end_values(step, t0)
+    l0 = m.l0[e]
+    lam = np.sqrt(np.einsum('ij,ij->j', d + s, d + s)) / l0        # eq. 10 at x + step
+    eps = np.log(np.maximum(lam, 1.0))                                # eq. 12
+    w1 = 0.5 * problem.EA[e] * l0 * eps * eps
+    lin = ev.ms.N[e] * np.einsum('ij,ij->j', d, s) / ev.ms.l[e]
+    w0 = it.W[e]
+    return (float(np.sum(w1 - w0 - lin)),
+            float(np.sum(w1 + np.abs(w0) + np.abs(lin))))
 
 
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,

@@ -51,6 +51,9 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["Settings", "Stats", "newton", "minimize", "solve_paper", "solve_increment"]
 
+#: Whether an increment may start with its strips of several segments
+#: straightened (:func:`_start`).
+STRAIGHTEN = True
 #: Iterations without the residual halving after which the paper's Newton
 #: iteration from the predictor gives up and restarts from the consistent
 #: solution of the increment.
@@ -111,12 +114,29 @@ def _relax(problem, state, it, stats, residual):
     return it
 
 
+def _straighten(problem, state, it, stats, merit):
+    """The iterate with its strips of several segments straightened
+    (:meth:`Problem.straightened`, at its peel lengths) where that is
+    better by the merit; else ``it``.  A taut strip is straight and
+    uniformly stretched, which its segments reach through Newton only by
+    their small sideways stiffness, a segment at a time."""
+    xs = problem.straightened(it.x, state.l_p, it.ev.l_p)
+    if xs is None:
+        return it
+    new = iterate(problem, state, xs, stats, l_p0=it.ev.l_p)
+    if new.finite() and merit.better(it, new):
+        return new
+    return it
+
+
 # -- the iteration -----------------------------------------------------------------
 
 def _start(problem, state, tau, stats, merit, x0=None):
     """First iterate of an increment: the last converged positions (Table 1)
     or the secant predictor ``x_n + v (t - t_n)``, whichever is better by the
-    merit function."""
+    merit function; then, in scenes with strips of several segments, that
+    start with every such strip straightened (:meth:`Problem.straightened`,
+    :data:`STRAIGHTEN`) where it is better still."""
     x = problem.copy_positions(state.x if x0 is None else x0)
     problem.place_prescribed(x, tau)
     it = iterate(problem, state, x, stats)
@@ -134,6 +154,13 @@ def _start(problem, state, tau, stats, merit, x0=None):
         else:
             del itp
             it = iterate(problem, state, problem.copy_positions(x), stats)   # (x: read-only)
+    if x0 is None and STRAIGHTEN and it.finite():
+        xs = problem.straightened(it.x, state.l_p, it.ev.l_p)
+        if xs is not None:
+            its = iterate(problem, state, xs, stats)
+            if its.finite() and merit.better(it, its):
+                logger.debug("increment starts with its strips straightened")
+                it = its
     if not it.finite():
         raise SolveError("non-finite state at the start of the increment", status="nan")
     return it
@@ -206,6 +233,8 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
                              f"{_worst(problem, it.r)})", status="diverged") from None
         if RELAX and it.norm > tol and problem.free_nodes.size >= RELAX_MIN_NODES:
             it = _relax(problem, state, it, stats, merit.name != "energy")
+        if STRAIGHTEN and it.norm > tol:
+            it = _straighten(problem, state, it, stats, merit)
         stats.iterations += 1
         stats.residuals.append(it.norm)
         logger.debug("iteration %d: residual %.3e, %d fronts moving, %d slack",

@@ -72,6 +72,48 @@ def criterion(formulation):
                          f"{sorted(CRITERIA)}") from None
 
 
+def _beyond_e(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, rtol, maxiter, tension_only,
+              lam_e, l_p, active, moving):
+    """Fronts stretched beyond ``lambda_e = e`` at their bound, consistent
+    criterion.  At fixed ``c`` it has ``dphi/deps = EA (1 - eps) (1 -
+    c / lambda_e)``: it rises up to ``lambda_e = e`` and falls beyond (the
+    log-strain force softens; past ``e^2`` peeling would even raise the
+    stored energy).  A trial stretched beyond ``e`` with ``phi <= 0`` is
+    then not a strip that holds: a step of the junction that large passed
+    the stretches at which it starts to peel, on the way.  Where ``phi > 0``
+    at the peel length that brings it back to ``e`` (:func:`stretch_e`;
+    at fixed ``c`` the largest ``phi`` over the stretch), the front moves,
+    to the root beyond that (found from there; the potential is convex in
+    ``l_p`` on that side): the state the loading reaches however it is
+    divided into increments.  (The potential at the bound can be the lower
+    of the two minima when the pull is enormous, ``ln(lambda_e)^2`` growing
+    so slowly: the increment's minimization alone would depend on the size
+    of the increment.)  Where ``phi(e) <= 0`` the adhesion holds at any
+    stretch and the front stays.  In place in ``l_p``, ``active``,
+    ``moving``."""
+    cand = np.nonzero(~active & (lam_e > np.e))[0]
+    if cand.size == 0:
+        return
+    sl = (slice(None), cand)
+    l1 = stretch_e(x_s[sl], X_e[sl], n_p[sl], l0[cand])
+    keep = l1 > l_p_n[cand]
+    cand, l1 = cand[keep], l1[keep]
+    if cand.size == 0:
+        return
+    sl = (slice(None), cand)
+    Jb1, _ = adhesion.Jb(members[cand], l1)
+    _, _, c1, _, lam1 = front_kinematics(x_s[sl], X_e[sl], n_p[sl], l0[cand], l1)
+    up = phi_consistent(lam1, c1, EA[cand], Jb1)[0] > 0
+    cand, l1 = cand[up], l1[up]
+    if cand.size == 0:
+        return
+    sl = (slice(None), cand)
+    lp, act, mov, _ = return_map(x_s[sl], X_e[sl], n_p[sl], l0[cand], l1, EA[cand], adhesion,
+                                 members[cand], phi_consistent, rtol, maxiter, tension_only,
+                                 compiled=False)
+    l_p[cand], active[cand], moving[cand] = lp, act, mov
+
+
 def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, tension_only=False):
     """``phi(l_p)`` at fixed junction and ``g = dphi/dl_p`` (eq. 21-22).
 
@@ -92,6 +134,23 @@ def phi_and_slope(x_s, X_e, n_p, l0, l_p, EA, Jb, dJb, phi_fn, tension_only=Fals
             phi = np.where(slack, -Jb, phi)
             g = np.where(slack, -dJb, g)
     return phi, g
+
+
+def stretch_e(x_s, X_e, n_p, l0):
+    """The peel length at which members stretched beyond ``lambda_e = e`` at
+    their peel length come back to ``e``: the larger root of ``|X_e + l_p
+    n_p - x_s|^2 = e^2 (l0 + l_p)^2`` (a quadratic in ``l_p``; the stretch
+    falls as ``l_p`` grows while ``c < lambda_e``).
+
+    >>> float(stretch_e(np.array([[0.0], [0.0], [30.0]]), np.zeros((3, 1)),
+    ...                 np.array([[1.0], [0.0], [0.0]]), np.array([1.0]))[0]) > 0
+    True
+    """
+    d0 = X_e - x_s
+    e2 = np.e ** 2
+    B = 2.0 * (np.einsum('ij,ij->j', d0, n_p) - e2 * l0)
+    C = np.einsum('ij,ij->j', d0, d0) - e2 * l0 ** 2
+    return (B + np.sqrt(np.maximum(B * B + 4.0 * (e2 - 1.0) * C, 0.0))) / (2.0 * (e2 - 1.0))
 
 
 def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
@@ -133,7 +192,10 @@ def return_map(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, phi_fn,
     if tension_only:
         active &= lam_e > 1.0
     moving = active.copy()
-    idx = np.nonzero(active)[0]
+    if phi_fn is phi_consistent:
+        _beyond_e(x_s, X_e, n_p, l0, l_p_n, EA, adhesion, members, rtol, maxiter,
+                  tension_only, lam_e, l_p, active, moving)
+    idx = np.nonzero(active & (l_p == l_p_n))[0]
     if idx.size == 0:
         return l_p, active, moving, phi_trial
     # working arrays of the members still iterating (compacted as they finish)

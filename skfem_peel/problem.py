@@ -611,6 +611,73 @@ class Problem:
             np.add.at(out, dofs[held], sign * f[:, ok][held])
         return out
 
+    def straightened(self, x: np.ndarray, l_p_n: np.ndarray,
+                     l_p: np.ndarray) -> Optional[np.ndarray]:
+        """A copy of ``x`` with every strip of several segments straight
+        between its two ends and uniformly stretched: the configuration of a
+        taut strip, which carries no load between its ends.  A peeling strip
+        is taken as one member from its first node to its front (``l0`` the
+        sum of its segments'), whose return map (eqs. 17-22, from the bound
+        ``l_p_n``, warm-started at ``l_p``) places the front; its interior
+        nodes are then spaced as its stress-free segments (the last one holds
+        ``l_p``: ``l* = l0 + l_p``, eq. 11), so that its last segment, which
+        peels, meets the criterion as the whole strip does.  None where no
+        strip has several segments.  A start of an increment and a step of
+        the iteration (:mod:`skfem_peel.newton`): a strip of many segments
+        turned by the step of its end is otherwise left bent there, and
+        Newton straightens it through the small sideways stiffness of its
+        segments, a segment at a time."""
+        data = self._interior()
+        if data is None:
+            return None
+        nodes, si, j, a, b, k, l0s, p = data
+        out = self.copy_positions(x)
+        m = self.model
+        lp = np.zeros(a.size)
+        peel = np.nonzero(p >= 0)[0]
+        if peel.size:
+            from .peel import return_map
+            ip = p[peel]
+            lp_new = return_map(
+                np.take(out, a[peel], axis=1), np.ascontiguousarray(m.X_e[:, ip]),
+                np.ascontiguousarray(m.n_p[:, ip]), k[peel] * l0s[peel], l_p_n[ip],
+                self.EA_p[ip], m.adhesion, ip, self.phi_fn, tension_only=True,
+                l_p0=l_p[ip], compiled=False)[0]
+            lp[peel] = lp_new
+            out[:, m.front_node[ip]] = m.X_e[:, ip] + lp_new * m.n_p[:, ip]      # eq. 1
+        frac = j * l0s[si] / (k[si] * l0s[si] + lp[si])
+        xa, xb = out[:, a[si]], out[:, b[si]]
+        out[:, nodes] = xa + frac * (xb - xa)
+        return out
+
+    def _interior(self):
+        """The strips of several segments: per interior node the node, its
+        strip (an index into the rest) and its place ``j`` along it; per
+        strip its two end nodes, its segments ``k``, their stress-free
+        length and its peel index (-1: none).  None without such strips
+        (computed once)."""
+        if getattr(self, "_interior_data", False) is not False:
+            return self._interior_data
+        m = self.model
+        seg = np.asarray(m.elem_segment)
+        data = None
+        if seg.size and int(seg.max()) > 0:
+            strip = np.asarray(m.elem_strip)
+            first = np.flatnonzero(seg == 0)                 # (elements run strip by strip)
+            k = np.bincount(strip, minlength=first.size)
+            multi = np.nonzero(k > 1)[0]
+            where = np.full(first.size, -1, dtype=np.int64)
+            where[multi] = np.arange(multi.size)
+            inner = np.flatnonzero(seg > 0)
+            peel = np.full(first.size, -1, dtype=np.int64)
+            peel[np.asarray(m.peel_strip)] = np.arange(m.npeel)
+            f, kk = first[multi], k[multi]
+            data = (m.t[0, inner], where[strip[inner]], seg[inner].astype(float),
+                    m.t[0, f], m.t[1, f + kk - 1], kk.astype(float), np.asarray(m.l0)[f],
+                    peel[multi])
+        self._interior_data = data
+        return data
+
     def place_prescribed(self, x: np.ndarray, tau: float) -> None:
         """Move the prescribed DOFs to their values at path parameter ``tau``."""
         m = self.model

@@ -179,6 +179,53 @@ def test_return_map_matches_numpy(formulation, warm, kernel):
     assert np.all(lp_b >= l_p_n)                     # eq. 16
 
 
+@pytest.mark.parametrize("warm", [False, True])
+def test_return_map_beyond_e_matches_numpy_and_peels_where_phi_at_e_is_positive(warm,
+                                                                               kernel):
+    """Junctions lifted far above their fronts (trial stretches beyond
+    lambda_e = e, where the consistent criterion falls), with J b from far
+    below to far above what phi can reach at lambda_e = e (EA (1/2 - c/e)):
+    the compiled return map gives NumPy's peel lengths and sets; a front
+    moves exactly where phi at the stretch e is positive, to a root of phi
+    below that stretch; the others stay at their bound."""
+    from skfem_peel.peel import front_kinematics, phi_consistent, return_map, stretch_e
+
+    rng, m, pe, l_p_n, x_s = _fronts(5, 0.5, 0.0)
+    x_s = x_s.copy()
+    x_s[2] += rng.uniform(20.0, 200.0, m.npeel)              # far up: lambda_e >> e
+    EA = (m.E * m.A)[pe]
+    l0 = m.l0[pe]
+    members = np.arange(m.npeel)
+    _, _, _, _, lam_lo = front_kinematics(x_s, m.X_e, m.n_p, l0, l_p_n)
+    l1 = stretch_e(x_s, m.X_e, m.n_p, l0)
+    _, _, c1, _, lam1 = front_kinematics(x_s, m.X_e, m.n_p, l0, l1)
+    np.testing.assert_allclose(lam1[lam_lo > np.e], np.e, rtol=1e-12)
+    cap = EA * (0.5 - c1 / np.e)                             # phi at e, J = 0
+    Jb = cap * rng.uniform(0.2, 1.8, m.npeel)                # below and above it
+    ad = sp.adhesion.Adhesion(Jb / m.b, m.b)
+    l_p0 = l_p_n + rng.uniform(0.0, 0.3, m.npeel) if warm else None
+    out = {}
+    for name in ("numpy", "numba"):
+        kernel(name)
+        out[name] = return_map(x_s, m.X_e, m.n_p, l0, l_p_n, EA, ad, members,
+                               phi_consistent, tension_only=True, l_p0=l_p0)
+    (lp_a, act_a, mov_a, phi_a), (lp_b, act_b, mov_b, phi_b) = out["numpy"], out["numba"]
+    far = lam_lo > np.e
+    go = far & (Jb < cap)
+    assert far.sum() > 0.9 * m.npeel and 0 < go.sum() < far.sum()
+    np.testing.assert_array_equal(act_a[far], go[far])
+    np.testing.assert_array_equal(act_b, act_a)
+    np.testing.assert_array_equal(mov_b, mov_a)
+    np.testing.assert_allclose(lp_b, lp_a, rtol=1e-11, atol=1e-12)
+    stay = far & ~go
+    np.testing.assert_array_equal(lp_a[stay], l_p_n[stay])
+    _, _, c, _, lam = front_kinematics(x_s[:, go], m.X_e[:, go], m.n_p[:, go], l0[go],
+                                       lp_a[go])
+    assert np.all(lam < np.e) and np.all(lp_a[go] > l1[go])
+    phi = phi_consistent(lam, c, EA[go], Jb[go])[0]
+    assert np.all(np.abs(phi) <= 1e-9 * Jb[go])
+
+
 @pytest.mark.parametrize("formulation", ["paper", "consistent"])
 def test_peel_correction_and_node_sums_match_numpy(formulation, kernel):
     """The peel-front blocks of eq. 26 at the fronts of a hierarchy moved

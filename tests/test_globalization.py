@@ -153,3 +153,95 @@ def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
     assert ca["evaluations"] == cb["evaluations"] - ca["foreseen"]
     np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
                                rtol=1e-10, atol=0)
+
+
+def test_ordinary_excess_is_exact_and_the_compiled_pass_agrees(monkeypatch):
+    """:func:`globalization.ordinary_excess` on the hanging junction: the
+    parent strip is its only ordinary member, so the excess is its energy
+    change less its first-order part, which a direct computation gives; on
+    a hierarchy at a perturbed configuration (members slack and taut, a
+    random step) the NumPy and the compiled passes agree to round-off."""
+    from skfem_peel import fast
+    pb, it, parent = _hanging_junction(J=1e-3)
+    j = pb.model.node_names.index("j")
+    rng = np.random.default_rng(5)
+    step = 0.3 * rng.normal(size=pb.free_flat.size)
+    x1 = pb.add_free(it.x, step)
+    m = pb.model
+    a, b = m.t[:, parent]
+    d0, d1 = it.x[:, b] - it.x[:, a], x1[:, b] - x1[:, a]
+    lam = np.linalg.norm(d1) / m.l0[parent]
+    w1 = 0.5 * pb.EA[parent] * m.l0[parent] * np.log(max(lam, 1.0)) ** 2
+    N, l = it.ev.ms.N[parent], it.ev.ms.l[parent]
+    want = w1 - it.W[parent] - N * d0 @ (d1 - d0) / l
+    got, mag = globalization.ordinary_excess(pb, it, step)
+    assert got == pytest.approx(want, rel=1e-12, abs=1e-15) and mag >= abs(got)
+    assert j in pb.free_node
+    if not fast.available():
+        return
+    from skfem_peel.problem import Problem
+    scene, _ = hierarchy(4, branching=3, J=0.003)
+    mdl = scene.compile()
+    x = mdl.X + rng.normal(scale=0.2, size=mdl.X.shape) + [[0], [0], [0.4]]
+    out = []
+    for mode in ("numpy", "numba"):
+        monkeypatch.setenv("SKFEM_PEEL_KERNEL", mode)
+        P = Problem(mdl, "consistent", "slack")
+        st = State(0.0, mdl.X.copy(), np.zeros(mdl.npeel), np.zeros(mdl.npeel, bool),
+                   np.zeros(mdl.nelems, bool))
+        itx = iterate(P, st, x.copy(), Stats())
+        assert itx.ev.ms.slack.any() and not itx.ev.ms.slack.all()
+        s = 0.05 * np.random.default_rng(6).normal(size=P.free_flat.size)
+        out.append(globalization.ordinary_excess(P, itx, s))
+    (e0, m0), (e1, m1) = out
+    assert m0 > 0 and abs(e0 - e1) <= 1e-12 * m0 and m1 == pytest.approx(m0, rel=1e-12)
+
+
+def test_the_excess_bound_proves_more_and_changes_neither_path_nor_result(monkeypatch):
+    """The 10-increment hierarchy path at 21 845 members with the ordinary
+    members' excess in the proof of rejection and without: the same Newton
+    iterations, factorizations and cuts, no more evaluations, the same
+    result; and a trial it proves rejected (evaluated all the same) is
+    rejected, above its bound, where the slack members alone prove
+    nothing."""
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    out = {}
+    for on in (True, False):
+        monkeypatch.setattr(globalization, "FORESEE_EXCESS", on)
+        seen = []
+        res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent",
+                       callback=lambda k, s, ev, st: seen.append(st))
+        assert res.ok
+        out[on] = res, {k: sum(getattr(st, k) for st in seen)
+                        for k in ("iterations", "factorizations", "evaluations", "cuts",
+                                  "foreseen")}
+    (a, ca), (b, cb) = out[True], out[False]
+    for k in ("iterations", "factorizations", "cuts"):
+        assert ca[k] == cb[k], k
+    assert ca["evaluations"] <= cb["evaluations"]
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               rtol=1e-9, atol=0)
+    # the proofs that need the excess, each checked against its trial
+    monkeypatch.setattr(globalization, "FORESEE_EXCESS", True)
+    monkeypatch.setattr(globalization, "FORESEE", False)
+    accepts = globalization.Energy.accepts
+    seen = []
+
+    def checked(self, it, trial, step, dec, alpha):
+        ok = accepts(self, it, trial, step, dec, alpha)
+        monkeypatch.setattr(globalization, "FORESEE", True)
+        monkeypatch.setattr(globalization, "FORESEE_EXCESS", False)
+        slack_only = globalization.certain_rejection(it.ev.problem, it, step, self)
+        monkeypatch.setattr(globalization, "FORESEE_EXCESS", True)
+        proof = globalization.certain_rejection(it.ev.problem, it, step, self)
+        monkeypatch.setattr(globalization, "FORESEE", False)
+        if proof is not None and slack_only is None:
+            seen.append((ok, it.energy_change(trial) - proof.lower, proof.lower))
+        return ok
+
+    monkeypatch.setattr(globalization.Energy, "accepts", checked)
+    res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent")
+    assert res.ok and len(seen) >= 3
+    for ok, above, lower in seen:
+        assert not ok and above >= -1e-9 * abs(lower)

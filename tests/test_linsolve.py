@@ -294,8 +294,12 @@ def test_problem_knows_when_its_tangent_is_positive_definite():
                                          ev).toarray()).min() > 0
     assert not Problem(m, "paper", "slack").convex(ev)
     assert not Problem(m, "consistent", "slack", regularization=0.0).convex(ev)
-    far = m.X.copy()
-    far[2] += 40.0                                 # beyond lambda_e = e somewhere
+    far = m.X.copy()                               # an ordinary strip beyond lambda_e = e
+    el = int(np.nonzero(pb.peel_of < 0)[0][0])
+    a, b = m.t[:, el]
+    end = b if pb.pattern.fpos[b] >= 0 else a
+    other = a if end == b else b
+    far[:, end] = far[:, other] + 4.0 * (far[:, end] - far[:, other])
     ev_far = evaluation(pb, far)
     assert np.min(ev_far.ms.dN_dl) < 0 and not pb.convex(ev_far)
     s = sp.Scene()

@@ -184,6 +184,10 @@ def test_fuzzer_scene_that_plain_newton_cannot_solve(monkeypatch):
     from skfem_peel import globalization, newton
     scene, settings = sp.load_scene(Path(__file__).parent / "data" / "fuzz_near_mechanism.json")
     solver = dict(settings["solver"])
+    res = sp.solve(scene, **solver)              # (its segmented strips straightened: at once)
+    assert res.ok and sum(res.newton_iterations) == 0, res.message
+    _in_equilibrium(res)
+    monkeypatch.setattr(newton, "STRAIGHTEN", False)
     monkeypatch.setattr(newton, "DAMPED_ITER", 0)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
     assert sp.solve(scene, **solver).status == "diverged"
@@ -221,22 +225,40 @@ def test_fuzzer_detachment_scene_was_a_spurious_peel_root(monkeypatch):
 _BEYOND_E = ["fuzz_paper_stalls.toml", "fuzz_paper_beyond_e.json"]
 
 
-@pytest.mark.xfail(strict=True, reason="known: the paper's criterion stalls where a "
-                   "segmented strip is stretched beyond lambda_e = e (the log-strain force "
-                   "softens); found by the fuzzing suite, docs/robustness.md")
 @pytest.mark.parametrize("name", _BEYOND_E)
-def test_known_paper_failures_from_the_fuzzer(name):
+def test_paper_failures_from_the_fuzzer_complete_with_straight_strips(name):
+    """The paper's criterion stalled on these (a segmented strip stretched
+    beyond lambda_e = e, held sideways by geometric stiffness only); with
+    the strips straightened (:meth:`Problem.straightened`) they complete,
+    every junction in equilibrium."""
+    scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
+    res = sp.solve(scene, **dict(settings["solver"]))
+    assert res.ok, res.message
+    _in_equilibrium(res)
+
+
+@pytest.mark.xfail(strict=True, reason="known: without the straightened strips the paper's "
+                   "criterion stalls where a segmented strip is stretched beyond lambda_e = e "
+                   "(the log-strain force softens); found by the fuzzing suite, "
+                   "docs/robustness.md")
+@pytest.mark.parametrize("name", _BEYOND_E)
+def test_known_paper_failures_from_the_fuzzer(name, monkeypatch):
     """Strict: the day these complete, this fails and the marker must go."""
+    from skfem_peel import newton
+    monkeypatch.setattr(newton, "STRAIGHTEN", False)
     scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
     res = sp.solve(scene, **dict(settings["solver"]))
     assert res.ok, res.message
 
 
 @pytest.mark.parametrize("name", _BEYOND_E)
-def test_paper_failure_beyond_e_says_why(name):
-    """Those scenes: the consistent formulation completes them, and the
-    paper's run, as long as it fails, says which member is beyond
-    ``lambda_e = e`` and that the consistent formulation solved the increment."""
+def test_paper_failure_beyond_e_says_why(name, monkeypatch):
+    """Those scenes without the straightened strips: the consistent
+    formulation completes them, and the paper's run, as long as it fails,
+    says which member is beyond ``lambda_e = e`` and that the consistent
+    formulation solved the increment."""
+    from skfem_peel import newton
+    monkeypatch.setattr(newton, "STRAIGHTEN", False)
     scene, settings = sp.load_scene(Path(__file__).parent / "data" / name)
     solver = dict(settings["solver"])
     assert sp.solve(scene, **dict(solver, formulation="consistent")).ok
@@ -307,3 +329,80 @@ def test_paper_start_switches_with_the_cost_of_an_increment(monkeypatch):
     start = newton.PaperStart()
     start.record(True, 10 ** 6)
     assert not start.consistent
+
+
+def _v(pull):
+    """A symmetric V: a junction 10 above the substrate, two peeling arms of
+    length sqrt(125) to fronts at x = -5, 5, pulled straight up by ``pull``."""
+    s = sp.Scene()
+    a = s.add_node([0.0, 0.0, 10.0])
+    for d in (-1.0, 1.0):
+        s.add_peeling_strip(a, front=[5.0 * d, 0.0, 0.0], n_p=[d, 0.0, 0.0], E=3.0, A=1.0,
+                            b=1.0, J=0.01)
+    s.prescribe(a, [0.0, 0.0, pull])
+    return s, a
+
+
+def _v_reference(pull):
+    """The peel length of an arm of :func:`_v` pulled by ``pull``, consistent
+    criterion, on the branch the loading follows: the root of ``phi`` where
+    ``lambda_e < e`` (references.phi_ref; the bracket from brentq on the
+    stretch)."""
+    from scipy.optimize import brentq
+
+    from references import phi_ref
+    xs, Xe, n_p = np.array([0.0, 0.0, 10.0 + pull]), np.array([5.0, 0.0, 0.0]), \
+        np.array([1.0, 0.0, 0.0])
+    l0 = float(np.hypot(5.0, 10.0))
+    lam = lambda lp: np.linalg.norm(Xe + lp * n_p - xs) / (l0 + lp)
+    hi = l0
+    while lam(hi) > 1.0:
+        hi *= 2.0
+    lo = brentq(lambda lp: lam(lp) - np.e, 0.0, hi, xtol=1e-12) if lam(0.0) > np.e else 0.0
+    f = lambda lp: phi_ref(lp, xs, Xe, n_p, l0, 3.0, 1.0, 1.0, 0.01, "consistent")
+    assert f(lo) > 0 > f(hi)
+    return brentq(f, lo, hi, xtol=1e-13, rtol=1e-15)
+
+
+@pytest.mark.parametrize("pull", [1000.0, 1e6])
+def test_consistent_increment_does_not_step_over_the_peel_onset(pull):
+    """A V pulled by 90 (and 10^5) arm lengths in one increment, consistent
+    criterion: the trial stretches the arms to lambda_e = 90 (9e4), where
+    ``phi < 0`` (the criterion falls beyond lambda_e = e), so a return map
+    from the trial alone leaves them unpeeled (stored energy 680 against 84
+    at 1000).  They peel in the same one increment, without cut-backs, to
+    the answer of 20 increments and of the exact reference; the paper's
+    criterion, which rises with the stretch, peels them too."""
+    want = _v_reference(pull)
+    assert want > 3 * pull
+    for n in (1, 20):
+        s, a = _v(pull)
+        res = sp.solve(s, increments=n, formulation="consistent")
+        assert res.ok, res.message
+        assert sum(res.cutbacks) == 0
+        np.testing.assert_allclose(res.peel_length[-1], want, rtol=1e-9)
+        assert np.all(res.elastic_stretch[-1] < 1.1)
+    s, a = _v(pull)
+    one = sp.solve(s, increments=1, formulation="paper")
+    assert one.ok and np.all(one.peel_length[-1] > 3 * pull)
+
+
+def test_a_segmented_peeling_strip_peels_and_starts_straight():
+    """Case III with 1 000 segments per arm, both criteria: the arms' last
+    segments are a hundredth of them, so every increment's trial stretches
+    them far beyond lambda_e = e; the increments start from the arms
+    straightened (uniformly stretched, the front placed by the return map
+    of the whole arm), which is their equilibrium here (the apex, their only
+    junction, is prescribed): no Newton iteration, no cut-back, the answer
+    of one segment per arm."""
+    from skfem_peel.build import double_peel
+    for formulation in ("paper", "consistent"):
+        one, info = double_peel("III")
+        ref = sp.solve(one, increments=50, formulation=formulation)
+        many, _ = double_peel("III", segments=1000)
+        res = sp.solve(many, increments=50, formulation=formulation)
+        assert res.ok and ref.ok, res.message
+        assert sum(res.cutbacks) == 0 and sum(res.newton_iterations) == 0
+        np.testing.assert_allclose(res.peel_length[-1], ref.peel_length[-1], rtol=1e-7)
+        np.testing.assert_allclose(res.reaction(info["apex"])[-1],
+                                   ref.reaction(info["apex"])[-1], rtol=1e-7)
