@@ -612,6 +612,21 @@ def starting_fronts(x, start_p, X_e, n_p, l0, l_p, EA, Jb, dJb, quiet, fpos, F,
     return count
 
 
+@_inline
+def _end_move(F, fa, fb):  # pragma: no cover - compiled
+    """How much farther a member's end ``b`` moves than its start ``a``
+    (``F``: the move of every free node, ``(nfn, 3)``; ``fa``, ``fb``: their
+    rows, -1 at a node that does not move)."""
+    s0 = s1 = s2 = 0.0
+    if fb >= 0:
+        s0, s1, s2 = F[fb, 0], F[fb, 1], F[fb, 2]
+    if fa >= 0:
+        s0 -= F[fa, 0]
+        s1 -= F[fa, 1]
+        s2 -= F[fa, 2]
+    return s0, s1, s2
+
+
 @_jit
 def ordinary_excess(x, t0, t1, inner, fpos, F, l0, EA, N, l, W):  # pragma: no cover - compiled
     """Over the ordinary members ``inner`` (they end at no front): the sum
@@ -628,14 +643,7 @@ def ordinary_excess(x, t0, t1, inner, fpos, F, l0, EA, N, l, W):  # pragma: no c
         d0 = x[0, b] - x[0, a]
         d1 = x[1, b] - x[1, a]
         d2 = x[2, b] - x[2, a]
-        s0 = s1 = s2 = 0.0
-        fb, fa = fpos[b], fpos[a]
-        if fb >= 0:
-            s0, s1, s2 = F[fb, 0], F[fb, 1], F[fb, 2]
-        if fa >= 0:
-            s0 -= F[fa, 0]
-            s1 -= F[fa, 1]
-            s2 -= F[fa, 2]
+        s0, s1, s2 = _end_move(F, fpos[a], fpos[b])
         if s0 == 0.0 and s1 == 0.0 and s2 == 0.0:
             continue
         ls = l0[e]
@@ -728,13 +736,7 @@ def second_order_forces(F_step, k, l, n, x, lean, t0, t1, fpos, R):  # pragma: n
             continue
         inv_l = 1.0 / l[e]
         _unit(nv, e, a, b, inv_l, n, x, lean)
-        r0 = r1 = r2 = 0.0
-        if fb >= 0:
-            r0, r1, r2 = F_step[fb, 0], F_step[fb, 1], F_step[fb, 2]
-        if fa >= 0:
-            r0 -= F_step[fa, 0]
-            r1 -= F_step[fa, 1]
-            r2 -= F_step[fa, 2]
+        r0, r1, r2 = _end_move(F_step, fa, fb)
         along = r0 * nv[0] + r1 * nv[1] + r2 * nv[2]
         F = k[e] * 0.5 * (r0 * r0 + r1 * r1 + r2 * r2 - along * along) * inv_l
         for c in range(3):

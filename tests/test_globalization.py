@@ -96,33 +96,62 @@ def test_a_full_step_whose_rejection_is_certain_is_not_tried():
             assert proof is None and trial.ev.slack[parent]
 
 
+def _proofs_checked(monkeypatch, excess_only=False):
+    """Every trial of the energy line search evaluated all the same (the
+    proofs off in the search) and each proof :func:`certain_rejection`
+    gives for it recorded: ``(accepted, dPhi - bound, bound)``; with
+    ``excess_only`` only those that the slack members alone do not give."""
+    monkeypatch.setattr(globalization, "FORESEE", False)
+    accepts = globalization.Energy.accepts
+    seen = []
+
+    def proof_of(it, step, merit, excess):
+        monkeypatch.setattr(globalization, "FORESEE", True)
+        monkeypatch.setattr(globalization, "FORESEE_EXCESS", excess)
+        try:
+            return globalization.certain_rejection(it.ev.problem, it, step, merit)
+        finally:
+            monkeypatch.setattr(globalization, "FORESEE", False)
+            monkeypatch.setattr(globalization, "FORESEE_EXCESS", True)
+
+    def checked(self, it, trial, step, dec, alpha):
+        ok = accepts(self, it, trial, step, dec, alpha)
+        proof = proof_of(it, step, self, True)
+        if proof is not None and not (excess_only and proof_of(it, step, self, False)):
+            seen.append((ok, it.energy_change(trial) - proof.lower, proof.lower))
+        return ok
+
+    monkeypatch.setattr(globalization.Energy, "accepts", checked)
+    return seen
+
+
 def test_a_trial_proven_rejected_is_rejected(monkeypatch):
     """Every trial of the energy line search on a 10-increment hierarchy
     path at 21 845 members (slack members going taut, fronts starting and
     stopping) evaluated all the same: whenever :func:`certain_rejection`
     gives a proof, the energy merit rejects the trial and its energy change
     is above the proven bound."""
-    monkeypatch.setattr(globalization, "FORESEE", False)
     # (the predicted remodels of the first direction leave few doomed trials)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
-    accepts = globalization.Energy.accepts
-    seen = []
-
-    def checked(self, it, trial, step, dec, alpha):
-        ok = accepts(self, it, trial, step, dec, alpha)
-        monkeypatch.setattr(globalization, "FORESEE", True)
-        proof = globalization.certain_rejection(it.ev.problem, it, step, self)
-        monkeypatch.setattr(globalization, "FORESEE", False)
-        if proof is not None:
-            seen.append((ok, it.energy_change(trial) - proof.lower, proof.lower))
-        return ok
-
-    monkeypatch.setattr(globalization.Energy, "accepts", checked)
+    seen = _proofs_checked(monkeypatch)
     scene, _ = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent")
     assert res.ok and len(seen) >= 5
     for ok, above, lower in seen:
         assert not ok and above >= -1e-9 * abs(lower)
+
+
+def _with_and_without(monkeypatch, scene, flag, on, increments):
+    """A consistent hierarchy path with ``globalization.<flag>`` set to
+    ``on``: the result and its counts summed over the increments."""
+    monkeypatch.setattr(globalization, flag, on)
+    seen = []
+    res = sp.solve(scene, increments=increments, tension_only="slack",
+                   formulation="consistent", callback=lambda k, s, ev, st: seen.append(st))
+    assert res.ok, res.message
+    return res, {k: sum(getattr(st, k) for st in seen)
+                 for k in ("iterations", "factorizations", "evaluations", "corrections",
+                           "second_order", "foreseen", "cuts")}
 
 
 def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
@@ -135,17 +164,8 @@ def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     # (the predicted remodels of the first direction leave few doomed trials)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
-    out = {}
-    for on in (True, False):
-        monkeypatch.setattr(globalization, "FORESEE", on)
-        seen = []
-        res = sp.solve(scene, increments=5, tension_only="slack", formulation="consistent",
-                       callback=lambda k, s, ev, st: seen.append(st))
-        assert res.ok
-        out[on] = res, {k: sum(getattr(st, k) for st in seen)
-                        for k in ("iterations", "factorizations", "evaluations", "corrections",
-                                  "second_order", "foreseen")}
-    (a, ca), (b, cb) = out[True], out[False]
+    (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "FORESEE", on, 5)
+                        for on in (True, False))
     assert ca["foreseen"] > 0 and cb["foreseen"] == 0
     assert ca["iterations"] == cb["iterations"]
     for k in ("factorizations", "corrections", "second_order"):
@@ -206,17 +226,8 @@ def test_the_excess_bound_proves_more_and_changes_neither_path_nor_result(monkey
     nothing."""
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
-    out = {}
-    for on in (True, False):
-        monkeypatch.setattr(globalization, "FORESEE_EXCESS", on)
-        seen = []
-        res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent",
-                       callback=lambda k, s, ev, st: seen.append(st))
-        assert res.ok
-        out[on] = res, {k: sum(getattr(st, k) for st in seen)
-                        for k in ("iterations", "factorizations", "evaluations", "cuts",
-                                  "foreseen")}
-    (a, ca), (b, cb) = out[True], out[False]
+    (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "FORESEE_EXCESS", on, 10)
+                        for on in (True, False))
     for k in ("iterations", "factorizations", "cuts"):
         assert ca[k] == cb[k], k
     assert ca["evaluations"] <= cb["evaluations"]
@@ -224,23 +235,7 @@ def test_the_excess_bound_proves_more_and_changes_neither_path_nor_result(monkey
                                rtol=1e-9, atol=0)
     # the proofs that need the excess, each checked against its trial
     monkeypatch.setattr(globalization, "FORESEE_EXCESS", True)
-    monkeypatch.setattr(globalization, "FORESEE", False)
-    accepts = globalization.Energy.accepts
-    seen = []
-
-    def checked(self, it, trial, step, dec, alpha):
-        ok = accepts(self, it, trial, step, dec, alpha)
-        monkeypatch.setattr(globalization, "FORESEE", True)
-        monkeypatch.setattr(globalization, "FORESEE_EXCESS", False)
-        slack_only = globalization.certain_rejection(it.ev.problem, it, step, self)
-        monkeypatch.setattr(globalization, "FORESEE_EXCESS", True)
-        proof = globalization.certain_rejection(it.ev.problem, it, step, self)
-        monkeypatch.setattr(globalization, "FORESEE", False)
-        if proof is not None and slack_only is None:
-            seen.append((ok, it.energy_change(trial) - proof.lower, proof.lower))
-        return ok
-
-    monkeypatch.setattr(globalization.Energy, "accepts", checked)
+    seen = _proofs_checked(monkeypatch, excess_only=True)
     res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent")
     assert res.ok and len(seen) >= 3
     for ok, above, lower in seen:
