@@ -63,7 +63,14 @@ def vectors(value, n, what):
 
 
 def scalars(value, n, what, allow_zero=False, names=None, kind="strip", first=0):
-    """``(n,)`` array of positive (or non-negative) finite numbers."""
+    """``(n,)`` array of positive (or non-negative) finite numbers (not
+    ``None``, strings or booleans, which NumPy would turn into numbers)."""
+    if not (isinstance(value, np.ndarray) and value.dtype.kind in "fiu"):   # (arrays: numbers)
+        items = value if isinstance(value, (list, tuple, np.ndarray)) else [value]
+        for v in np.asarray(items, dtype=object).ravel():
+            if v is None or isinstance(v, (str, bytes, bool, np.bool_)):
+                raise SceneError(f"{label(kind, first, names)}: {what}: not a number: "
+                                 f"{show(v)}")
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError, OverflowError):

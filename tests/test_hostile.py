@@ -395,3 +395,13 @@ def test_tiny_directions_normalize_and_huge_json_integers_are_named(tmp_path, ca
     assert main(["check", str(f)]) == 2
     err = capsys.readouterr().err
     assert "an integer of more than" in err and "set_int_max_str_digits" not in err
+
+
+@pytest.mark.parametrize("E", [None, "3", True])
+def test_a_material_value_that_is_no_number_is_named(E):
+    """``E=None``, a string, a boolean: refused as "not a number", not
+    turned into NaN, 3.0 or 1.0 by NumPy."""
+    s = sp.Scene()
+    a = s.add_node([0.0, 0.0, 1.0])
+    with pytest.raises(SceneError, match=r"strip 0: E: not a number: "):
+        s.add_peeling_strip(a, [1.0, 0.0, 0.0], [1.0, 0.0, 0.0], E=E, A=1.0, b=1.0, J=0.01)
