@@ -85,6 +85,11 @@ FORESEE = True
 #: members' energy alone does not prove it, and a trial so proven whose
 #: cut would be the smallest whatever its energy is not evaluated.
 FORESEE_EXCESS = True
+#: Whether a trial so proven is not evaluated to size the cut either: the
+#: cut is sized from the bound instead (the quadratic model through the
+#: bound, which is below the trial's value: a longer next step than the
+#: value would give, still held to Armijo's test).
+SIZE_FROM_BOUND = True
 #: Whether the first direction models as moving the fronts it starts
 #: (:func:`starting_fronts`) and as taut the slack members it stretches
 #: (:func:`tautening`), recomputed up to ``PREDICT_ROUNDS`` times while any
@@ -379,9 +384,9 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
         step = alpha * du
         proof = certain_rejection(problem, it, step, merit)
         if proof is not None and alpha < 1.0:
-            if _smallest_cut(proof):         # (the cut its value would size)
+            if _smallest_cut(proof) or SIZE_FROM_BOUND:   # (the cut its value would size)
                 stats.foreseen += 1
-                alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+                alpha = _cut(stats, merit, alpha, _bound_cut(proof, alpha))
                 continue
             proof = None                     # (its value sizes the cut: evaluated)
         if proof is None:
@@ -425,8 +430,9 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
                         logger.debug("full step rejected; accepted with its second-"
                                      "order correction")
                         return soc
-            if trial is None and not (watchdog and WATCHDOG) and _smallest_cut(proof):
-                alpha = _cut(stats, merit, alpha, 0.1 * alpha)
+            if trial is None and not (watchdog and WATCHDOG) and (
+                    _smallest_cut(proof) or SIZE_FROM_BOUND):
+                alpha = _cut(stats, merit, alpha, _bound_cut(proof, alpha))
                 continue
             if trial is None:        # the cut is sized by the full step's value after all
                 stats.foreseen -= 1
@@ -450,6 +456,15 @@ def _smallest_cut(proof: "Proof") -> bool:
     the quadratic model's minimizer ``-dec alpha / (2 (dPhi - dec))`` is at
     most that where ``dPhi >= -4 dec``."""
     return proof.lower >= -4.0 * proof.dec
+
+
+def _bound_cut(proof: "Proof", alpha: float) -> float:
+    """The next step length from the quadratic model through the proof's
+    lower bound (``alpha / 10`` where that is the smallest cut anyway)."""
+    if _smallest_cut(proof):
+        return 0.1 * alpha
+    q = -proof.dec * alpha / (2.0 * (proof.lower - proof.dec))
+    return min(max(q, 0.1 * alpha), 0.5 * alpha)
 
 
 def _cut(stats: Stats, merit, alpha: float, new: float) -> float:

@@ -162,8 +162,10 @@ def test_certain_rejections_change_neither_the_path_nor_the_result(monkeypatch):
     from without its value), one evaluation fewer per skipped trial, the
     same result."""
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
-    # (the predicted remodels of the first direction leave few doomed trials)
+    # (the predicted remodels of the first direction leave few doomed trials;
+    # a cut sized from a bound is another path)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    monkeypatch.setattr(globalization, "SIZE_FROM_BOUND", False)
     (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "FORESEE", on, 5)
                         for on in (True, False))
     assert ca["foreseen"] > 0 and cb["foreseen"] == 0
@@ -226,6 +228,7 @@ def test_the_excess_bound_proves_more_and_changes_neither_path_nor_result(monkey
     nothing."""
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    monkeypatch.setattr(globalization, "SIZE_FROM_BOUND", False)
     (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "FORESEE_EXCESS", on, 10)
                         for on in (True, False))
     for k in ("iterations", "factorizations", "cuts"):
@@ -240,3 +243,23 @@ def test_the_excess_bound_proves_more_and_changes_neither_path_nor_result(monkey
     assert res.ok and len(seen) >= 3
     for ok, above, lower in seen:
         assert not ok and above >= -1e-9 * abs(lower)
+
+
+def test_cuts_sized_from_the_bound_reach_the_same_result(monkeypatch):
+    """The 10-increment hierarchy path at 21 845 members with the cuts of
+    proven rejections sized from their bound and from their value: both
+    complete, more trials skipped from the bound, the same end reaction to
+    the tolerance; a cut sized from a bound ``B`` is never shorter than the
+    one the trial's value ``V >= B`` would give."""
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "SIZE_FROM_BOUND", on, 10)
+                        for on in (True, False))
+    assert ca["foreseen"] > cb["foreseen"]
+    for B in (-0.5, 0.0, 0.3, 2.0, 3.99, 10.0):
+        cut = globalization._bound_cut(globalization.Proof(np.zeros(0, np.int64), -1.0, B), 0.8)
+        assert 0.08 <= cut <= 0.4
+        for V in (B, B + 0.1, B + 5.0):
+            assert cut >= min(max(-(-1.0) * 0.8 / (2.0 * (V + 1.0)), 0.08), 0.4)
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               rtol=1e-7, atol=0)
