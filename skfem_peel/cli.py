@@ -193,18 +193,8 @@ def cmd_run(args):
             from .render import render_series
             if output["every"] > 1 and result.store == "full":
                 # (the series holds every every-th increment: render from the result)
-                import tempfile
-
-                from .vtk import write_vtk
-                with tempfile.TemporaryDirectory() as tmp:
-                    n = result.n_increments
-                    rows = [k if k >= 0 else n + 1 + k for k in output["render"]]
-                    bad = [k for k, r in zip(output["render"], rows) if not 0 <= r <= n]
-                    if bad:
-                        raise ValueError(f"increment {bad[0]} is not in the run "
-                                         f"(0..{n})")
-                    pvd = write_vtk(result, Path(tmp) / output["prefix"], rows)
-                    pngs = render_series(pvd, rows, out / "render", output["render_scalar"])
+                pngs = _render_result(result, output["render"], out / "render",
+                                      output["render_scalar"], stem=output["prefix"])
             else:
                 pngs = render_series(out / status["files"]["series"], output["render"],
                                      out / "render", output["render_scalar"])
@@ -273,9 +263,22 @@ def cmd_plot(args):
     return EXIT_OK
 
 
-def cmd_render(args):
+def _render_result(result, increments, out_dir, scalar, stem="peel", **kw):
+    """Render ``increments`` of ``result`` (negative ones counted from the
+    end; :func:`skfem_peel.vtk.write_vtk` checks the range) through a
+    temporary ``.vtu`` series: PNGs ``<out_dir>/<stem>_NNNN.png``."""
     import tempfile
 
+    from .render import render_series
+    from .vtk import write_vtk
+    n = result.n_increments
+    with tempfile.TemporaryDirectory() as tmp:
+        pvd = write_vtk(result, Path(tmp) / stem, increments)
+        return render_series(pvd, [k if k >= 0 else n + 1 + k for k in increments], out_dir,
+                             scalar, **kw)
+
+
+def cmd_render(args):
     d = Path(args.dir)
     if not d.exists():
         raise CLIError(f"{d}: no such run directory")
@@ -286,13 +289,9 @@ def cmd_render(args):
             if result.store != "full":
                 raise CLIError(f"{d}: stored with store='history': no member fields "
                                "to render")
-            from .vtk import write_vtk
-            with tempfile.TemporaryDirectory() as tmp:
-                pvd = write_vtk(result, Path(tmp) / "peel", args.increments or [-1])
-                paths = render_series(pvd, None if args.increments is None else [
-                    k if k >= 0 else result.n_increments + 1 + k for k in args.increments],
-                    args.output or d.parent / "render", args.scalar, tuple(args.size),
-                    gif=args.gif, fps=args.fps)
+            paths = _render_result(result, args.increments or [-1],
+                                   args.output or d.parent / "render", args.scalar,
+                                   size=tuple(args.size), gif=args.gif, fps=args.fps)
         else:
             pvd = find_series(d)
             paths = render_series(pvd, args.increments, args.output, args.scalar,

@@ -384,7 +384,7 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
         step = alpha * du
         proof = certain_rejection(problem, it, step, merit)
         if proof is not None and alpha < 1.0:
-            if _smallest_cut(proof) or SIZE_FROM_BOUND:   # (the cut its value would size)
+            if _sized_by(proof):
                 stats.foreseen += 1
                 alpha = _cut(stats, merit, alpha, _bound_cut(proof, alpha))
                 continue
@@ -430,8 +430,7 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
                         logger.debug("full step rejected; accepted with its second-"
                                      "order correction")
                         return soc
-            if trial is None and not (watchdog and WATCHDOG) and (
-                    _smallest_cut(proof) or SIZE_FROM_BOUND):
+            if trial is None and not (watchdog and WATCHDOG) and _sized_by(proof):
                 alpha = _cut(stats, merit, alpha, _bound_cut(proof, alpha))
                 continue
             if trial is None:        # the cut is sized by the full step's value after all
@@ -456,6 +455,12 @@ def _smallest_cut(proof: "Proof") -> bool:
     the quadratic model's minimizer ``-dec alpha / (2 (dPhi - dec))`` is at
     most that where ``dPhi >= -4 dec``."""
     return proof.lower >= -4.0 * proof.dec
+
+
+def _sized_by(proof: "Proof") -> bool:
+    """Whether the cut after a trial that ``proof`` rejects is sized without
+    the trial's value (:func:`_bound_cut`, :data:`SIZE_FROM_BOUND`)."""
+    return SIZE_FROM_BOUND or _smallest_cut(proof)
 
 
 def _bound_cut(proof: "Proof", alpha: float) -> float:

@@ -51,8 +51,8 @@ logger = logging.getLogger(__name__)
 
 __all__ = ["Settings", "Stats", "newton", "minimize", "solve_paper", "solve_increment"]
 
-#: Whether an increment may start with its strips of several segments
-#: straightened (:func:`_start`).
+#: Whether an increment's start and every iterate are tried with the strips
+#: of several segments straightened (:func:`_straighten`).
 STRAIGHTEN = True
 #: Iterations without the residual halving after which the paper's Newton
 #: iteration from the predictor gives up and restarts from the consistent
@@ -114,17 +114,19 @@ def _relax(problem, state, it, stats, residual):
     return it
 
 
-def _straighten(problem, state, it, stats, merit):
+def _straighten(problem, state, it, stats, merit, warm=True):
     """The iterate with its strips of several segments straightened
     (:meth:`Problem.straightened`, at its peel lengths) where that is
     better by the merit; else ``it``.  A taut strip is straight and
     uniformly stretched, which its segments reach through Newton only by
-    their small sideways stiffness, a segment at a time."""
+    their small sideways stiffness, a segment at a time.  ``warm``: the
+    evaluation's return map starts from the iterate's peel lengths."""
     xs = problem.straightened(it.x, state.l_p, it.ev.l_p)
     if xs is None:
         return it
-    new = iterate(problem, state, xs, stats, l_p0=it.ev.l_p)
+    new = iterate(problem, state, xs, stats, l_p0=it.ev.l_p if warm else None)
     if new.finite() and merit.better(it, new):
+        logger.debug("strips straightened")
         return new
     return it
 
@@ -135,8 +137,8 @@ def _start(problem, state, tau, stats, merit, x0=None):
     """First iterate of an increment: the last converged positions (Table 1)
     or the secant predictor ``x_n + v (t - t_n)``, whichever is better by the
     merit function; then, in scenes with strips of several segments, that
-    start with every such strip straightened (:meth:`Problem.straightened`,
-    :data:`STRAIGHTEN`) where it is better still."""
+    start with every such strip straightened (:func:`_straighten`) where it
+    is better still."""
     x = problem.copy_positions(state.x if x0 is None else x0)
     problem.place_prescribed(x, tau)
     it = iterate(problem, state, x, stats)
@@ -155,12 +157,7 @@ def _start(problem, state, tau, stats, merit, x0=None):
             del itp
             it = iterate(problem, state, problem.copy_positions(x), stats)   # (x: read-only)
     if x0 is None and STRAIGHTEN and it.finite():
-        xs = problem.straightened(it.x, state.l_p, it.ev.l_p)
-        if xs is not None:
-            its = iterate(problem, state, xs, stats)
-            if its.finite() and merit.better(it, its):
-                logger.debug("increment starts with its strips straightened")
-                it = its
+        it = _straighten(problem, state, it, stats, merit, warm=False)
     if not it.finite():
         raise SolveError("non-finite state at the start of the increment", status="nan")
     return it

@@ -6,10 +6,10 @@ solve it moves the files of an earlier run in the directory into
 replaced) and writes ``status.json`` ("running", with the process id and the
 provenance).  A directory that a live run is writing (its ``status.json``
 says "running" with the id of a process that exists on this machine) is
-refused (:class:`DirectoryInUse`).  An earlier run that did not finish (killed:
-still "running"; interrupted) does not push out a finished run kept in
-``previous/``: it goes to ``previous-unfinished/`` instead.  After every stored increment (``solve(..., on_row=...)``) it
-appends the row to ``history.csv`` (flushed) and writes that increment's
+refused (:class:`DirectoryInUse`).  An earlier run that did not finish
+(killed: still "running"; interrupted) does not push out a finished run kept
+in ``previous/``: it goes to ``previous-unfinished/`` instead.  After every
+stored increment (``solve(..., on_row=...)``) it appends the row to ``history.csv`` (flushed) and writes that increment's
 ``.vtu`` (every ``every``-th, through a temporary file renamed into place);
 the ``.pvd`` and ``status.json`` are rewritten atomically at most every
 ``interval`` seconds.  At the end — completed, stopped, interrupted (Ctrl-C,
@@ -30,7 +30,7 @@ import time
 from pathlib import Path
 from typing import Optional, TextIO
 
-from .history import csv_lines, history_table, result_status, write_status
+from .history import csv_lines, history_table, read_status, result_status, write_status
 
 #: Names of the files a run writes (besides ``<prefix>_NNNN.vtu``/``.pvd``).
 RUN_FILES = ("history.csv", "status.json", "result.npz", "force-displacement.png",
@@ -47,9 +47,8 @@ UNFINISHED = ("running", "interrupted")
 
 def _status_of(folder: Path) -> Optional[dict]:
     """``folder/status.json``, or None where there is none or it is unreadable."""
-    import json
     try:
-        d = json.loads((folder / "status.json").read_text())
+        d = read_status(folder / "status.json")
     except (OSError, ValueError):
         return None
     return d if isinstance(d, dict) else None
@@ -67,8 +66,8 @@ def live_pid(status: Optional[dict]) -> Optional[int]:
         os.kill(pid, 0)
     except ProcessLookupError:
         return None
-    except (PermissionError, OSError):
-        return pid                     # (exists, another user's)
+    except OSError:
+        return pid                     # (exists: another user's)
     return pid
 
 
@@ -114,7 +113,8 @@ class RunDirectory:
     def start(self, scene_text: Optional[str] = None, scene_suffix: str = ".toml"):
         """Make the directory, move an earlier run into ``previous/``, write
         the scene copy and ``status.json`` ("running")."""
-        pid = live_pid(_status_of(self.out))
+        mine = _status_of(self.out)
+        pid = live_pid(mine)
         if pid is not None:
             raise DirectoryInUse(f"{self.out}: a run (process {pid}) is writing it; wait "
                                  "for it to end or choose another output directory")
@@ -122,7 +122,6 @@ class RunDirectory:
         old = earlier_run(self.out)
         if old:
             prev = self.out / "previous"
-            mine = _status_of(self.out)
             kept = _status_of(prev) if prev.is_dir() else None
             if ((mine is None or mine.get("status") in UNFINISHED)
                     and kept is not None and kept.get("status") not in UNFINISHED):
