@@ -117,6 +117,9 @@ def _touch_kernels(sc):
                pc.l0_p, np.zeros(m.npeel), pc.EA_p, m.adhesion, att, pc.phi_fn,
                tension_only=True, l_p0=itc.ev.l_p, compiled=True)
     pb.second_order_forces(it.ev, np.ones(pb.free.size))
+    # the members' shares of a rejected step's rise (globalization.relaxed_full_step)
+    from skfem_peel.globalization import member_excess
+    member_excess(pc, itc, itc, np.zeros(pc.free.size))
     for N in (it.ev.ms.N, it.ev.ms.N.copy()):          # (read-only: a type of its own)
         internal_forces(N, it.ev.ms.n, m.t, m.nnodes)
     it.ev.R

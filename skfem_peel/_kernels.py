@@ -660,6 +660,31 @@ def ordinary_excess(x, t0, t1, inner, fpos, F, l0, EA, N, l, W):  # pragma: no c
 
 
 @_jit
+def member_excess(x, t0, t1, fpos, F, N, l, W0, W1, peel_of, A0, A1,
+                  out):  # pragma: no cover - compiled
+    """Every member's change of its reduced potential along a step beyond
+    its first-order part, into ``out``: ``W1 - W0 - (N n) . (s_b - s_a)``
+    (``F``: the move of every free node, ``(nfn, 3)``; ``x``, ``N``, ``l``,
+    ``W0`` the iterate's positions, forces, lengths and energies, ``W1`` the
+    trial's), and for a peeling member its strip's adhesion energy change
+    ``A1 - A0`` too; returns the sum."""
+    total = 0.0
+    for e in range(t0.size):
+        a, b = t0[e], t1[e]
+        s0, s1, s2 = _end_move(F, fpos[a], fpos[b])
+        v = W1[e] - W0[e]
+        if s0 != 0.0 or s1 != 0.0 or s2 != 0.0:
+            v -= N[e] * ((x[0, b] - x[0, a]) * s0 + (x[1, b] - x[1, a]) * s1
+                         + (x[2, b] - x[2, a]) * s2) / l[e]
+        k = peel_of[e]
+        if k >= 0:
+            v += A1[k] - A0[k]
+        out[e] = v
+        total += v
+    return total
+
+
+@_jit
 def stretched_slack(x, t0, t1, fpos, F, l0, peel_of, l_p, slack, skip, idx,
                     lam):  # pragma: no cover - compiled
     """The slack members ``e`` (not ``skip[e]``) longer than ``l* = l0 +

@@ -144,11 +144,13 @@ def cmd_run(args):
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
     old_int = signal.getsignal(signal.SIGINT) or signal.default_int_handler
     old_term = signal.signal(signal.SIGTERM, terminate)
+    interrupted = False
     try:
         try:
             result = solve(model, callback=progress, on_row=writer, **solver)
         except (KeyboardInterrupt, Terminated) as exc:
             hold()
+            interrupted = True
             progress.close()
             how = "interrupted by the user" if isinstance(exc, KeyboardInterrupt) else \
                 "terminated (SIGTERM)"
@@ -169,8 +171,11 @@ def cmd_run(args):
         status = writer.finish(result)
     finally:
         progress.close()
-        signal.signal(signal.SIGINT, old_int)
-        signal.signal(signal.SIGTERM, old_term)
+        if not (interrupted and getattr(args, "process", False)):
+            # (a process that ends interrupted keeps ignoring later presses: one
+            # between here and its end would kill it by the signal, exit -2)
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
 
     code = EXIT_OK if result.ok else EXIT_STOPPED
     problems = []
@@ -414,6 +419,13 @@ def build_parser():
     return p
 
 
+def _ignore_interrupts() -> None:
+    """Ctrl-C and SIGTERM ignored from now on (a process that is ending)."""
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+
+
 def main(argv=None):
     """Entry point of ``skfem-peel``; returns the exit status."""
     args = build_parser().parse_args(argv)
@@ -425,16 +437,18 @@ def main(argv=None):
     if getattr(args, "every", None) is not None and args.every < 1:
         print("skfem-peel: error: --every must be a positive integer", file=sys.stderr)
         return EXIT_INPUT
+    args.process = argv is None      # (the whole process: it ends with this command)
     try:
         code = args.func(args)
-        if code == EXIT_INTERRUPTED and argv is None:
-            import signal                # (the process ends now: later presses are moot)
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        if code == EXIT_INTERRUPTED and args.process:
+            _ignore_interrupts()         # (the process ends now: later presses are moot)
         return code
     except CLIError as exc:
         print(f"skfem-peel: error: {one_line(exc)}", file=sys.stderr)
         return exc.code
     except KeyboardInterrupt:        # outside a solve (run handles its own): no traceback
+        if args.process:
+            _ignore_interrupts()
         print("skfem-peel: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
     except Exception as exc:

@@ -250,6 +250,19 @@ def ordinary_excess(problem, x, ev, W, step):
         _read_only(ev.ms.N), _read_only(ev.ms.l), _read_only(W))
 
 
+def member_excess(problem, x, ev, energies, trial_energies, step):
+    """:func:`skfem_peel.globalization.member_excess`, compiled: one pass
+    over the members."""
+    p = problem.pattern
+    out = np.empty(problem.model.nelems)
+    (W0, A0), (W1, A1) = energies, trial_energies
+    _kernels().member_excess(
+        _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), p.fpos,
+        p.node_array(step), _read_only(ev.ms.N), _read_only(ev.ms.l), _read_only(W0),
+        _read_only(W1), problem.peel_of, _read_only(A0), _read_only(A1), out)
+    return out
+
+
 def node_sums(fp, blocks, nfn):
     """The rows of ``blocks`` (m, 9) summed per free node ``fp`` (-1:
     skipped), compiled: ``(nodes, sums)``, nodes in first-seen order."""

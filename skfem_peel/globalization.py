@@ -100,6 +100,20 @@ PREDICT_ROUNDS = 1
 #: (:func:`stopping_fronts`) are modelled held at their bound and the
 #: direction recomputed (energy merit).
 STOP_ROUNDS = 2
+#: Whether a rejected full step whose energy rise sits in a few members is
+#: kept once the junctions at those members are relaxed locally
+#: (:func:`relaxed_full_step`; in the scenes whose iteration relaxes
+#: junctions, ``newton.RELAX_MIN_NODES``), before it is cut.
+RELAX_REJECTED = True
+#: The members with the largest rise are taken until what is left of it is
+#: at most ``(1 - RELAX_MARGIN) |g . du|`` (the quadratic model's own rise
+#: is ``|g . du| / 2``) ...
+RELAX_MARGIN = 0.5
+#: ... if that takes at most this share of the members (else the rise is
+#: spread, not a few junctions thrown): their junctions are relaxed, up to
+#: ``RELAX_ROUNDS`` times (after the first, with their neighbours).
+RELAX_SHARE = 0.01
+RELAX_ROUNDS = 3
 #: Relative accuracy of the chord solves with the last factorization (the
 #: natural monotonicity test's simplified correction, the second-order
 #: correction) when that solve was iterative (GMRES): they steer the step,
@@ -355,7 +369,7 @@ def _capped(du: np.ndarray, cfg: Settings) -> np.ndarray:
 
 def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
                 merit, cfg: Settings, stats: Stats, watchdog: bool = True,
-                taut=None) -> Iterate:
+                taut=None, relax: bool = False) -> Iterate:
     """The next iterate along the Newton direction ``du`` (see the module
     docstring): the full step, recomputed up to :data:`MAX_CORRECTIONS` times
     for slack members it makes taut again, given one Newton step of grace
@@ -364,14 +378,16 @@ def line_search(problem: Problem, state: State, it: Iterate, du: np.ndarray,
     sufficiently (Armijo).  ``taut``: slack members ``du`` already models as
     taut (:func:`first_direction`).  A trial whose rejection is certain
     (:func:`certain_rejection`) is not evaluated: the search goes on from
-    what proves it."""
+    what proves it.  ``relax``: the scene's junctions are relaxed locally
+    (:mod:`skfem_peel.relax`), and so may be a rejected full step's worst
+    (:func:`relaxed_full_step`) before it is cut."""
     try:
-        return _search(problem, state, it, du, merit, cfg, stats, watchdog, taut)
+        return _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax)
     finally:
         problem.forget_tangent()        # (held for a remodel of this iterate)
 
 
-def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
+def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
     du = _capped(du, cfg)
     free = problem.free_flat
     alpha = 1.0
@@ -420,6 +436,13 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
                     if hasattr(merit, "start_search"):
                         merit.start_search(problem, du)
                     continue
+            evaluated = None     # (the full step's trial, if the relaxation evaluated it)
+            if relax and RELAX_REJECTED and dec < 0:
+                kept, evaluated = relaxed_full_step(problem, state, it, du, trial, merit,
+                                                    stats)
+                stats.foreseen -= evaluated is not None      # (evaluated after all)
+                if kept is not None:
+                    return kept
             if SOC and dec < 0:
                 soc = _second_order_correction(problem, state, it, trial, du, taut, merit,
                                                stats)
@@ -434,9 +457,11 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut):
                 alpha = _cut(stats, merit, alpha, _bound_cut(proof, alpha))
                 continue
             if trial is None:        # the cut is sized by the full step's value after all
-                stats.foreseen -= 1
-                trial = iterate(problem, state, problem.add_free(it.x, du), stats,
-                                l_p0=problem.warm_start(it.ev, du))
+                if evaluated is None:
+                    stats.foreseen -= 1
+                    evaluated = iterate(problem, state, problem.add_free(it.x, du), stats,
+                                        l_p0=problem.warm_start(it.ev, du))
+                trial = evaluated
                 if not trial.finite():
                     alpha = _cut(stats, merit, alpha, 0.1 * alpha)
                     continue
@@ -570,6 +595,102 @@ def ordinary_excess(problem: Problem, it: Iterate, step: np.ndarray) -> tuple:
     w0 = it.W[e]
     return (float(np.sum(w1 - w0 - lin)),
             float(np.sum(w1 + np.abs(w0) + np.abs(lin))))
+
+
+def member_excess(problem: Problem, it: Iterate, trial: Iterate, step: np.ndarray) -> np.ndarray:
+    """Every member's share of ``Phi(trial) - Phi(it) - g . step``
+    (``trial``: ``it`` moved by ``step``, free DOFs): its stored energy's
+    change beyond its first-order part, ``W_e(trial) - W_e(it) - (N n)_e .
+    (step_b - step_a)``, and for a peeling member its strip's adhesion
+    energy change too (the front is no free DOF: its move is the return
+    map's).  The shares add up to the energy change beyond ``g . step``
+    exactly: where a step fails, they say which members it fails at.  One
+    pass over the members (compiled for large models)."""
+    if fast.enabled(problem.model.nelems):
+        return fast.member_excess(problem, it.x, it.ev, it._energy(), trial._energy(), step)
+    m, p = problem.model, problem.pattern
+    assert p is not None, "a step needs free DOFs"
+    t0, t1 = m.t
+    d = np.take(it.x, t1, axis=1) - np.take(it.x, t0, axis=1)
+    s = p.end_values(step, t1) - p.end_values(step, t0)
+    ex = trial.W - it.W - it.ev.ms.N * np.einsum('ij,ij->j', d, s) / it.ev.ms.l
+    ex[m.peel_elem] += trial.A - it.A
+    return ex
+
+
+def _largest(ex: np.ndarray, need: float, cap: int) -> Optional[np.ndarray]:
+    """The fewest entries of ``ex`` whose sum is at least ``need`` (the
+    largest first), if at most ``cap`` do; else None."""
+    pos = np.flatnonzero(ex > 0)
+    if pos.size > cap:                           # (the cap largest, unsorted: O(n))
+        pos = pos[np.argpartition(-ex[pos], cap - 1)[:cap]] if cap > 0 else pos[:0]
+    pos = pos[np.argsort(-ex[pos], kind="stable")]
+    c = np.cumsum(ex[pos])
+    if c.size == 0 or c[-1] < need:
+        return None
+    return pos[:int(np.searchsorted(c, need)) + 1]
+
+
+def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarray,
+                      trial: Optional[Iterate], merit, stats: Stats) -> tuple:
+    """The full step, rejected, kept after the junctions it throws are
+    relaxed locally (or None), and its trial if it was evaluated here (else
+    None).
+
+    Where a tension-only network's full step fails, its energy rise most
+    often sits in a few members: junctions held almost only by slack or
+    barely taut members, which the step throws into the walls of their
+    members while it is right everywhere else.  A cut shortens the step
+    everywhere for them.  Instead, the members with the largest share of
+    the rise beyond ``g . du`` (:func:`member_excess`) are taken until what
+    is left of it is at most ``(1 - RELAX_MARGIN) |g . du|``, if at most
+    ``RELAX_SHARE`` of the members do; the free junctions at their ends are
+    relaxed (each brought to its own equilibrium with its neighbours held,
+    :mod:`skfem_peel.relax`; every local step lowers the energy), and the
+    result is kept if it passes Armijo's test along the step it makes.
+    Otherwise this is repeated from it, up to ``RELAX_ROUNDS`` times in all,
+    the junctions' neighbours relaxed with them.  ``trial``: the full step's
+    evaluated trial (None: its rejection was proven without it; it is
+    evaluated here).  Energy merit only, no contact."""
+    dec = float(it.g @ du)
+    if merit.name != "energy" or problem.contact or dec >= 0:
+        return None, None
+    tried = None
+    if trial is None:
+        trial = tried = iterate(problem, state, problem.add_free(it.x, du), stats,
+                                l_p0=problem.warm_start(it.ev, du))
+        if not trial.finite():
+            return None, tried
+    from . import relax
+    rel = relax.of(problem)
+    m = problem.model
+    free = problem.free_flat
+    movable = np.zeros(m.nnodes, bool)
+    movable[problem.free_node] = True
+    cap = int(RELAX_SHARE * m.nelems)
+    cur, step = trial, du
+    for r in range(RELAX_ROUNDS):
+        ex = member_excess(problem, it, cur, step)
+        need = float(np.sum(ex)) - (1.0 - RELAX_MARGIN) * -dec
+        worst = _largest(ex, need, cap) if need > 0 else None
+        if worst is None:
+            return None, tried
+        nodes = np.unique(m.t[:, worst])
+        if r:
+            nodes = rel.ring(nodes)
+        nodes = nodes[movable[nodes]].astype(np.int64)
+        if nodes.size == 0:
+            return None, tried
+        cur = rel.relaxed(state, cur, nodes, stats)
+        if not cur.finite():
+            return None, tried
+        step = np.take(cur.x, free) - np.take(it.x, free)
+        if merit.accepts(it, cur, step, float(it.g @ step), 1.0):
+            stats.relaxed += 1
+            logger.debug("full step rejected; kept with %d junctions at %d members "
+                         "relaxed (round %d)", nodes.size, worst.size, r + 1)
+            return cur, tried
+    return None, tried
 
 
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,

@@ -38,6 +38,7 @@ class Stats:
     predicted: int = 0           # directions recomputed with fronts predicted to start
     stopped: int = 0             # directions recomputed with fronts predicted to stop
     local: int = 0               # member evaluations of local relaxations
+    relaxed: int = 0             # rejected full steps kept, their worst junctions relaxed
     restarts: int = 0            # paper: restarted from the consistent solution
     cutbacks: int = 0            # increment halvings
     residuals: list = field(default_factory=list)
@@ -45,7 +46,7 @@ class Stats:
 
     _COUNTS = ("iterations", "factorizations", "factor_work", "evaluations", "cuts", "shifts",
                "corrections", "anticipated", "foreseen", "watchdog", "second_order",
-               "predicted", "stopped", "local", "restarts", "cutbacks")
+               "predicted", "stopped", "local", "relaxed", "restarts", "cutbacks")
 
     def add(self, other: "Stats") -> "Stats":
         """This and ``other`` together (a new object)."""

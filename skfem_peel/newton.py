@@ -40,6 +40,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from . import relax
 from .errors import SolveError
 from .globalization import Damped, Energy, Natural, Residual, Stalled, first_direction, \
     line_search
@@ -90,28 +91,19 @@ def _relax(problem, state, it, stats, residual):
     """Relax the junctions with the largest residuals locally
     (:mod:`skfem_peel.relax`); the relaxed iterate replaces ``it`` if it is
     better by the merit (energy, or residual norm for the paper's criterion)."""
-    if getattr(problem, "_relaxation", None) is None:
-        from .relax import Relaxation
-        problem._relaxation = Relaxation(problem)
     # residual norm at each node with a free DOF (no (3, nnodes) temporary)
     rn = np.sqrt(np.bincount(problem.free_node, it.r ** 2,
                              minlength=problem.model.nnodes))
     hot = np.nonzero(rn > RELAX_HOT * rn.max())[0]
-    x = problem.copy_positions(it.x)
-    rel = problem._relaxation
-    stats.local += rel.relax(x, state.l_p, state.detached, it.ev.l_p, hot, residual=residual)
-    patch = rel.moved(it.ev, x, hot, state.l_p, state.detached,
-                      it._energies if it._energies is not None else it.ev.energies)
-    if patch is None:
-        new = iterate(problem, state, x, stats, l_p0=it.ev.l_p)
-    else:                     # only the members of the moved junctions evaluated again
-        ev, n_members, energies = patch
-        stats.local += n_members
-        new = Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)),
-                      np.zeros(0, np.int64), _energies=energies)
+    new = relax.of(problem).relaxed(state, it, hot, stats, residual)
     if new.finite() and (new.norm < it.norm if residual else it.energy_change(new) <= 0):
         return new
     return it
+
+
+def _relaxes(problem) -> bool:
+    """Whether the iteration relaxes junctions locally in ``problem``."""
+    return RELAX and problem.free_nodes.size >= RELAX_MIN_NODES
 
 
 def _straighten(problem, state, it, stats, merit, warm=True):
@@ -203,6 +195,7 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
     if merit.name != "energy":
         merit.r0 = max(it.norm, 1e-300)
     tol = tolerance(problem, it, cfg)
+    relaxes = _relaxes(problem)
     while it.norm > tol:
         if stats.iterations >= cfg.max_iter:
             raise SolveError(f"Newton did not converge in {cfg.max_iter} iterations "
@@ -215,7 +208,8 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
         du, taut = first_direction(problem, it, merit, stats, state.l_p)
         cuts = stats.cuts
         try:
-            it = line_search(problem, state, it, du, merit, cfg, stats, taut=taut)
+            it = line_search(problem, state, it, du, merit, cfg, stats, taut=taut,
+                             relax=relaxes)
             problem.linear.release()        # (the tangent is not held past its search)
             if hasattr(merit, "after_step"):
                 merit.after_step(stats.cuts > cuts)
@@ -228,7 +222,7 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
             raise SolveError(f"Newton stalled at residual {it.norm:.3e} > tol {tol:.3g} "
                              f"(no step lowers the {merit.name}; largest at "
                              f"{_worst(problem, it.r)})", status="diverged") from None
-        if RELAX and it.norm > tol and problem.free_nodes.size >= RELAX_MIN_NODES:
+        if relaxes and it.norm > tol:
             it = _relax(problem, state, it, stats, merit.name != "energy")
         if STRAIGHTEN and it.norm > tol:
             it = _straighten(problem, state, it, stats, merit)

@@ -32,6 +32,14 @@ def priority(nodes: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
+def of(problem) -> "Relaxation":
+    """The local relaxation data of ``problem`` (made on first use, kept on it)."""
+    rel = getattr(problem, "_relaxation", None)
+    if rel is None:
+        rel = problem._relaxation = Relaxation(problem)
+    return rel
+
+
 class Relaxation:
     """Local relaxation data of one :class:`~skfem_peel.problem.Problem`."""
 
@@ -216,6 +224,30 @@ class Relaxation:
                 A[ip] = m.adhesion.energy_of(ip, l_p[ip])
             energies = (W, A)
         return out, E.size, energies
+
+    def relaxed(self, state, it, nodes, stats, residual=False):
+        """A new iterate: ``it`` with its free ``nodes`` relaxed (``it`` is
+        unchanged; the local member evaluations counted in ``stats.local``).
+        Only the members of the relaxed junctions are evaluated again where
+        :meth:`moved` can patch ``it``'s evaluation; else in full."""
+        from .iterate import Iterate, iterate
+        pb = self.problem
+        x = pb.copy_positions(it.x)
+        stats.local += self.relax(x, state.l_p, state.detached, it.ev.l_p, nodes,
+                                  residual=residual)
+        patch = self.moved(it.ev, x, nodes, state.l_p, state.detached,
+                           it._energies if it._energies is not None else it.ev.energies)
+        if patch is None:
+            return iterate(pb, state, x, stats, l_p0=it.ev.l_p)
+        ev, n_members, energies = patch
+        stats.local += n_members
+        return Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)), np.zeros(0, np.int64),
+                       _energies=energies)
+
+    def ring(self, nodes: np.ndarray) -> np.ndarray:
+        """``nodes`` and their neighbours (the other ends of their members)."""
+        t = self.problem.model.t
+        return np.unique(t[:, self._gather(nodes)[0]])
 
     def relax(self, x, l_p_n, detached, l_p, nodes, iterations=3, tol=0.0,
               residual=False):

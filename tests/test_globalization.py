@@ -253,6 +253,8 @@ def test_cuts_sized_from_the_bound_reach_the_same_result(monkeypatch):
     one the trial's value ``V >= B`` would give."""
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    # (a rejected full step relaxed at its worst junctions evaluates its trial)
+    monkeypatch.setattr(globalization, "RELAX_REJECTED", False)
     (a, ca), (b, cb) = (_with_and_without(monkeypatch, scene, "SIZE_FROM_BOUND", on, 10)
                         for on in (True, False))
     assert ca["foreseen"] > cb["foreseen"]
@@ -263,3 +265,99 @@ def test_cuts_sized_from_the_bound_reach_the_same_result(monkeypatch):
             assert cut >= min(max(-(-1.0) * 0.8 / (2.0 * (V + 1.0)), 0.08), 0.4)
     np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
                                rtol=1e-7, atol=0)
+
+
+def test_member_excess_adds_up_to_the_energy_change_and_the_compiled_pass_agrees(
+        monkeypatch):
+    """:func:`globalization.member_excess` on a hierarchy at a perturbed
+    configuration (members slack and taut, fronts moving in the trial) and
+    a random step: the shares add up to ``Phi(trial) - Phi(it) - g . step``,
+    a member the step does not move has its own energy change (zero), and
+    the NumPy and compiled passes agree member by member."""
+    from skfem_peel import fast
+    from skfem_peel.problem import Problem
+    scene, _ = hierarchy(4, branching=3, J=0.003)
+    mdl = scene.compile()
+    rng = np.random.default_rng(11)
+    x = mdl.X + rng.normal(scale=0.2, size=mdl.X.shape) + [[0], [0], [0.4]]
+    out = []
+    for mode in ("numpy", "numba") if fast.available() else ("numpy",):
+        monkeypatch.setenv("SKFEM_PEEL_KERNEL", mode)
+        P = Problem(mdl, "consistent", "slack")
+        st = State(0.0, mdl.X.copy(), np.zeros(mdl.npeel), np.zeros(mdl.npeel, bool),
+                   np.zeros(mdl.nelems, bool))
+        it = iterate(P, st, x.copy(), Stats())
+        step = 0.05 * np.random.default_rng(12).normal(size=P.free_flat.size)
+        trial = iterate(P, st, P.add_free(it.x, step), Stats())
+        assert it.ev.ms.slack.any() and not it.ev.ms.slack.all() and trial.ev.moving.any()
+        ex = globalization.member_excess(P, it, trial, step)
+        scale = np.sum(np.abs(it.W)) + np.sum(np.abs(trial.W)) + np.sum(np.abs(trial.A))
+        assert np.sum(ex) == pytest.approx(it.energy_change(trial) - it.g @ step,
+                                           abs=1e-12 * scale)
+        out.append(ex)
+    # a step at one free node only: the members elsewhere change nothing
+    node = P.free_node[0]
+    one = np.zeros(P.free_flat.size)
+    one[np.nonzero(P.free_node == node)[0]] = 0.01
+    t1 = iterate(P, st, P.add_free(it.x, one), Stats())
+    ex1 = globalization.member_excess(P, it, t1, one)
+    far = ~np.any(mdl.t == node, axis=0) & (P.peel_of < 0)
+    assert far.any() and np.all(ex1[far] == 0.0)
+    if len(out) == 2:
+        np.testing.assert_allclose(out[0], out[1], rtol=1e-12, atol=1e-15 * scale)
+
+
+def test_largest_shares_are_the_fewest_that_reach_the_need():
+    """:func:`globalization._largest`: the largest entries first, as few as
+    reach the sum asked for; None when more than the cap would be needed,
+    or when all of them do not reach it."""
+    ex = np.array([0.1, -2.0, 3.0, 0.5, 1.0, 0.0])
+    np.testing.assert_array_equal(globalization._largest(ex, 2.9, 6), [2])
+    np.testing.assert_array_equal(globalization._largest(ex, 3.5, 6), [2, 4])
+    np.testing.assert_array_equal(globalization._largest(ex, 4.2, 6), [2, 4, 3])
+    assert globalization._largest(ex, 4.2, 2) is None             # three are needed
+    assert globalization._largest(ex, 4.7, 6) is None             # all positive: 4.6
+    big = np.random.default_rng(3).random(10_000)
+    got = globalization._largest(big, 5.0, 100)                   # (the capped, O(n) path)
+    assert got is not None and np.all(big[got] >= np.sort(big)[-got.size])
+    assert np.sum(big[got]) >= 5.0 > np.sum(big[got[:-1]])
+
+
+def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
+    """The 10-increment hierarchy path at 21 845 members (without the
+    prediction of fronts, which leaves more full steps rejected) with
+    rejected full steps relaxed at their worst junctions and without: both
+    complete with the same end reaction to the tolerance; with them, steps
+    are kept that the search would have cut, fewer cuts and iterations; and
+    every kept step lowers the energy by Armijo's test along it."""
+    from skfem_peel import newton
+    scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
+    monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
+    assert newton.RELAX and scene.compile().nnodes >= newton.RELAX_MIN_NODES
+    kept = []
+    real = globalization.relaxed_full_step
+
+    def watched(problem, state, it, du, trial, merit, stats):
+        out = real(problem, state, it, du, trial, merit, stats)
+        if out[0] is not None:
+            step = np.take(out[0].x, problem.free_flat) - np.take(it.x, problem.free_flat)
+            kept.append((it.energy_change(out[0]), float(it.g @ step)))
+        return out
+
+    monkeypatch.setattr(globalization, "relaxed_full_step", watched)
+    runs = {}
+    for on in (True, False):
+        monkeypatch.setattr(globalization, "RELAX_REJECTED", on)
+        seen = []
+        res = sp.solve(scene, increments=10, tension_only="slack", formulation="consistent",
+                       callback=lambda k, s, ev, st: seen.append(st))
+        assert res.ok, res.message
+        runs[on] = res, {k: sum(getattr(st, k) for st in seen)
+                         for k in ("iterations", "cuts", "relaxed")}
+    (a, ca), (b, cb) = runs[True], runs[False]
+    assert ca["relaxed"] == len(kept) > 0 and cb["relaxed"] == 0
+    assert ca["cuts"] < cb["cuts"] and ca["iterations"] < cb["iterations"]
+    for dphi, dec in kept:
+        assert dec < 0 and dphi <= globalization.SIGMA * dec
+    np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
+                               rtol=1e-8, atol=0)
