@@ -252,15 +252,15 @@ def ordinary_excess(problem, x, ev, W, step):
 
 def member_excess(problem, x, ev, energies, trial_energies, step):
     """:func:`skfem_peel.globalization.member_excess`, compiled: one pass
-    over the members."""
+    over the members (the shares and their sum)."""
     p = problem.pattern
     out = np.empty(problem.model.nelems)
     (W0, A0), (W1, A1) = energies, trial_energies
-    _kernels().member_excess(
+    total = _kernels().member_excess(
         _read_only(x), _unsigned(problem.t0), _unsigned(problem.t1), p.fpos,
         p.node_array(step), _read_only(ev.ms.N), _read_only(ev.ms.l), _read_only(W0),
         _read_only(W1), problem.peel_of, _read_only(A0), _read_only(A1), out)
-    return out
+    return out, total
 
 
 def node_sums(fp, blocks, nfn):

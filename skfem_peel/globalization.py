@@ -48,6 +48,14 @@ Such a full step is remodelled, or its second-order correction tried,
 without its trial; it is evaluated only if the cut that follows needs its
 value, so the iteration is the same, with fewer evaluations.
 
+Where a rejected full step's energy rise sits in a few members — junctions
+held almost only by slack or barely taut members, thrown into the walls of
+their members by a step that is right everywhere else — the step is kept
+once those junctions are relaxed locally (:func:`relaxed_full_step`, in the
+scenes whose iteration relaxes junctions; each member's share of the rise
+from :func:`member_excess`), before its second-order correction is tried
+and before it is cut everywhere for them.
+
 A watchdog (one Newton step of grace for a rejected step) is available as
 :data:`WATCHDOG`, off by default.  Every decision is logged (DEBUG).
 """
@@ -597,8 +605,8 @@ def ordinary_excess(problem: Problem, it: Iterate, step: np.ndarray) -> tuple:
             float(np.sum(w1 + np.abs(w0) + np.abs(lin))))
 
 
-def member_excess(problem: Problem, it: Iterate, trial: Iterate, step: np.ndarray) -> np.ndarray:
-    """Every member's share of ``Phi(trial) - Phi(it) - g . step``
+def member_excess(problem: Problem, it: Iterate, trial: Iterate, step: np.ndarray) -> tuple:
+    """Every member's share of ``Phi(trial) - Phi(it) - g . step``, and their sum
     (``trial``: ``it`` moved by ``step``, free DOFs): its stored energy's
     change beyond its first-order part, ``W_e(trial) - W_e(it) - (N n)_e .
     (step_b - step_a)``, and for a peeling member its strip's adhesion
@@ -615,12 +623,21 @@ def member_excess(problem: Problem, it: Iterate, trial: Iterate, step: np.ndarra
     s = p.end_values(step, t1) - p.end_values(step, t0)
     ex = trial.W - it.W - it.ev.ms.N * np.einsum('ij,ij->j', d, s) / it.ev.ms.l
     ex[m.peel_elem] += trial.A - it.A
-    return ex
+    return ex, float(np.sum(ex))
 
 
 def _largest(ex: np.ndarray, need: float, cap: int) -> Optional[np.ndarray]:
-    """The fewest entries of ``ex`` whose sum is at least ``need`` (the
+    """The fewest entries of ``ex`` whose sum is at least ``need > 0`` (the
     largest first), if at most ``cap`` do; else None."""
+    if cap > 0:
+        # (first among the entries above need / (4 cap) alone: one pass, few
+        # entries; the same answer whenever they reach the need)
+        big = np.flatnonzero(ex > need / (4.0 * cap))
+        if big.size <= cap:
+            big = big[np.argsort(-ex[big], kind="stable")]
+            c = np.cumsum(ex[big])
+            if c.size and c[-1] >= need:
+                return big[:int(np.searchsorted(c, need)) + 1]
     pos = np.flatnonzero(ex > 0)
     if pos.size > cap:                           # (the cap largest, unsorted: O(n))
         pos = pos[np.argpartition(-ex[pos], cap - 1)[:cap]] if cap > 0 else pos[:0]
@@ -670,8 +687,8 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
     cap = int(RELAX_SHARE * m.nelems)
     cur, step = trial, du
     for r in range(RELAX_ROUNDS):
-        ex = member_excess(problem, it, cur, step)
-        need = float(np.sum(ex)) - (1.0 - RELAX_MARGIN) * -dec
+        ex, total = member_excess(problem, it, cur, step)
+        need = total - (1.0 - RELAX_MARGIN) * -dec
         worst = _largest(ex, need, cap) if need > 0 else None
         if worst is None:
             return None, tried

@@ -290,7 +290,8 @@ def test_member_excess_adds_up_to_the_energy_change_and_the_compiled_pass_agrees
         step = 0.05 * np.random.default_rng(12).normal(size=P.free_flat.size)
         trial = iterate(P, st, P.add_free(it.x, step), Stats())
         assert it.ev.ms.slack.any() and not it.ev.ms.slack.all() and trial.ev.moving.any()
-        ex = globalization.member_excess(P, it, trial, step)
+        ex, total = globalization.member_excess(P, it, trial, step)
+        assert total == pytest.approx(np.sum(ex), abs=1e-13 * np.sum(np.abs(ex)))
         scale = np.sum(np.abs(it.W)) + np.sum(np.abs(trial.W)) + np.sum(np.abs(trial.A))
         assert np.sum(ex) == pytest.approx(it.energy_change(trial) - it.g @ step,
                                            abs=1e-12 * scale)
@@ -300,7 +301,7 @@ def test_member_excess_adds_up_to_the_energy_change_and_the_compiled_pass_agrees
     one = np.zeros(P.free_flat.size)
     one[np.nonzero(P.free_node == node)[0]] = 0.01
     t1 = iterate(P, st, P.add_free(it.x, one), Stats())
-    ex1 = globalization.member_excess(P, it, t1, one)
+    ex1 = globalization.member_excess(P, it, t1, one)[0]
     far = ~np.any(mdl.t == node, axis=0) & (P.peel_of < 0)
     assert far.any() and np.all(ex1[far] == 0.0)
     if len(out) == 2:
@@ -318,9 +319,18 @@ def test_largest_shares_are_the_fewest_that_reach_the_need():
     assert globalization._largest(ex, 4.2, 2) is None             # three are needed
     assert globalization._largest(ex, 4.7, 6) is None             # all positive: 4.6
     big = np.random.default_rng(3).random(10_000)
-    got = globalization._largest(big, 5.0, 100)                   # (the capped, O(n) path)
-    assert got is not None and np.all(big[got] >= np.sort(big)[-got.size])
-    assert np.sum(big[got]) >= 5.0 > np.sum(big[got[:-1]])
+    few = np.zeros(10_000)
+    few[::500] = np.random.default_rng(4).random(20)
+    for v, need, cap in ((big, 5.0, 100), (big, 5.0, 6), (big, 40.0, 100),
+                         (few, 0.5 * few.sum(), 100), (few, 0.9 * few.sum(), 8)):
+        # (the capped O(n) path, the few entries above need / 4 cap, none)
+        got = globalization._largest(v, need, cap)
+        order = np.argsort(-v, kind="stable")
+        k = int(np.searchsorted(np.cumsum(v[order]), need)) + 1
+        if k > cap:
+            assert got is None
+        else:
+            np.testing.assert_array_equal(got, order[:k])
 
 
 def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
