@@ -46,7 +46,8 @@ lower bound of what the step adds to the first-order change, and when it
 exceeds the decrease the Armijo test cannot pass (:func:`certain_rejection`).
 Such a full step is remodelled, or its second-order correction tried,
 without its trial; it is evaluated only if the cut that follows needs its
-value, so the iteration is the same, with fewer evaluations.
+value, or where its worst junctions are relaxed (below), so the iteration
+is the same, with fewer evaluations.
 
 Where a rejected full step's energy rise sits in a few members — junctions
 held almost only by slack or barely taut members, thrown into the walls of

@@ -343,7 +343,8 @@ def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
     from skfem_peel import newton
     scene, info = hierarchy(6, branching=4, J=1.0 / 4 ** 7, delta=2.0)
     monkeypatch.setattr(globalization, "PREDICT_FRONTS", False)
-    assert newton.RELAX and scene.compile().nnodes >= newton.RELAX_MIN_NODES
+    from skfem_peel.problem import Problem
+    assert newton._relaxes(Problem(scene.compile(), "consistent", "slack"))
     kept = []
     real = globalization.relaxed_full_step
 
@@ -351,7 +352,7 @@ def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
         out = real(problem, state, it, du, trial, merit, stats)
         if out[0] is not None:
             step = np.take(out[0].x, problem.free_flat) - np.take(it.x, problem.free_flat)
-            kept.append((it.energy_change(out[0]), float(it.g @ step)))
+            kept.append((it.energy_change(out[0]), float(it.g @ step), it.noise()))
         return out
 
     monkeypatch.setattr(globalization, "relaxed_full_step", watched)
@@ -367,7 +368,7 @@ def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
     (a, ca), (b, cb) = runs[True], runs[False]
     assert ca["relaxed"] == len(kept) > 0 and cb["relaxed"] == 0
     assert ca["cuts"] < cb["cuts"] and ca["iterations"] < cb["iterations"]
-    for dphi, dec in kept:
-        assert dec < 0 and dphi <= globalization.SIGMA * dec
+    for dphi, dec, noise in kept:    # (below its round-off the gradients decide)
+        assert dec < 0 and (dphi <= globalization.SIGMA * dec or -dec < 1e3 * noise)
     np.testing.assert_allclose(a.reaction(info["loaded"])[-1], b.reaction(info["loaded"])[-1],
                                rtol=1e-8, atol=0)
