@@ -415,8 +415,7 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
                 continue
             proof = None                     # (its value sizes the cut: evaluated)
         if proof is None:
-            trial = iterate(problem, state, problem.add_free(it.x, step), stats,
-                            l_p0=problem.warm_start(it.ev, step))
+            trial = _trial(problem, state, it, step, stats)
             if not trial.finite():
                 alpha = _cut(stats, merit, alpha, 0.1 * alpha)
                 continue
@@ -449,7 +448,8 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
             if relax and RELAX_REJECTED and dec < 0:
                 kept, evaluated = relaxed_full_step(problem, state, it, du, trial, merit,
                                                     stats)
-                stats.foreseen -= evaluated is not None      # (evaluated after all)
+                if evaluated is not None:
+                    stats.foreseen -= 1                      # (evaluated after all)
                 if kept is not None:
                     return kept
             if SOC and dec < 0:
@@ -468,8 +468,7 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
             if trial is None:        # the cut is sized by the full step's value after all
                 if evaluated is None:
                     stats.foreseen -= 1
-                    evaluated = iterate(problem, state, problem.add_free(it.x, du), stats,
-                                        l_p0=problem.warm_start(it.ev, du))
+                    evaluated = _trial(problem, state, it, du, stats)
                 trial = evaluated
                 if not trial.finite():
                     alpha = _cut(stats, merit, alpha, 0.1 * alpha)
@@ -481,6 +480,14 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
         new = (min(max(merit.next_alpha(it, trial, dec, alpha), 0.1 * alpha), 0.5 * alpha)
                if dec < 0 else 0.5 * alpha)
         alpha = _cut(stats, merit, alpha, new)
+
+
+def _trial(problem: Problem, state: State, it: Iterate, step: np.ndarray,
+           stats: Stats) -> Iterate:
+    """The trial ``it.x + step`` evaluated, its return map warm-started from
+    ``it``'s peel lengths linearized along the step."""
+    return iterate(problem, state, problem.add_free(it.x, step), stats,
+                   l_p0=problem.warm_start(it.ev, step))
 
 
 def _smallest_cut(proof: "Proof") -> bool:
@@ -630,23 +637,23 @@ def member_excess(problem: Problem, it: Iterate, trial: Iterate, step: np.ndarra
 def _largest(ex: np.ndarray, need: float, cap: int) -> Optional[np.ndarray]:
     """The fewest entries of ``ex`` whose sum is at least ``need > 0`` (the
     largest first), if at most ``cap`` do; else None."""
+    def reaching(idx):               # the first of idx, largest first, that reach it
+        idx = idx[np.argsort(-ex[idx], kind="stable")]
+        c = np.cumsum(ex[idx])
+        return idx[:int(np.searchsorted(c, need)) + 1] if c.size and c[-1] >= need else None
+
     if cap > 0:
         # (first among the entries above need / (4 cap) alone: one pass, few
         # entries; the same answer whenever they reach the need)
         big = np.flatnonzero(ex > need / (4.0 * cap))
         if big.size <= cap:
-            big = big[np.argsort(-ex[big], kind="stable")]
-            c = np.cumsum(ex[big])
-            if c.size and c[-1] >= need:
-                return big[:int(np.searchsorted(c, need)) + 1]
+            got = reaching(big)
+            if got is not None:
+                return got
     pos = np.flatnonzero(ex > 0)
     if pos.size > cap:                           # (the cap largest, unsorted: O(n))
         pos = pos[np.argpartition(-ex[pos], cap - 1)[:cap]] if cap > 0 else pos[:0]
-    pos = pos[np.argsort(-ex[pos], kind="stable")]
-    c = np.cumsum(ex[pos])
-    if c.size == 0 or c[-1] < need:
-        return None
-    return pos[:int(np.searchsorted(c, need)) + 1]
+    return reaching(pos)
 
 
 def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarray,
@@ -675,16 +682,13 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
         return None, None
     tried = None
     if trial is None:
-        trial = tried = iterate(problem, state, problem.add_free(it.x, du), stats,
-                                l_p0=problem.warm_start(it.ev, du))
+        trial = tried = _trial(problem, state, it, du, stats)
         if not trial.finite():
             return None, tried
     from . import relax
     rel = relax.of(problem)
     m = problem.model
     free = problem.free_flat
-    movable = np.zeros(m.nnodes, bool)
-    movable[problem.free_node] = True
     cap = int(RELAX_SHARE * m.nelems)
     cur, step = trial, du
     for r in range(RELAX_ROUNDS):
@@ -696,7 +700,7 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
         nodes = np.unique(m.t[:, worst])
         if r:
             nodes = rel.ring(nodes)
-        nodes = nodes[movable[nodes]].astype(np.int64)
+        nodes = nodes[np.isin(nodes, problem.free_nodes, assume_unique=True)].astype(np.int64)
         if nodes.size == 0:
             return None, tried
         cur = rel.relaxed(state, cur, nodes, stats)
