@@ -447,7 +447,7 @@ def _search(problem, state, it, du, merit, cfg, stats, watchdog, taut, relax):
             evaluated = None     # (the full step's trial, if the relaxation evaluated it)
             if relax and RELAX_REJECTED and dec < 0:
                 kept, evaluated = relaxed_full_step(problem, state, it, du, trial, merit,
-                                                    stats)
+                                                    stats, cfg.max_step)
                 if evaluated is not None:
                     stats.foreseen -= 1                      # (evaluated after all)
                 if kept is not None:
@@ -657,7 +657,8 @@ def _largest(ex: np.ndarray, need: float, cap: int) -> Optional[np.ndarray]:
 
 
 def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarray,
-                      trial: Optional[Iterate], merit, stats: Stats) -> tuple:
+                      trial: Optional[Iterate], merit, stats: Stats,
+                      max_step: float = np.inf) -> tuple:
     """The full step, rejected, kept after the junctions it throws are
     relaxed locally (or None), and its trial if it was evaluated here (else
     None).
@@ -676,7 +677,9 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
     Otherwise this is repeated from it, up to ``RELAX_ROUNDS`` times in all,
     the junctions' neighbours relaxed with them.  ``trial``: the full step's
     evaluated trial (None: its rejection was proven without it; it is
-    evaluated here).  Energy merit only, no contact."""
+    evaluated here).  A relaxation that moves a junction farther than
+    ``max_step`` from ``it`` (the largest nodal move of a correction) is not
+    kept.  Energy merit only, no contact."""
     dec = float(it.g @ du)
     if merit.name != "energy" or problem.contact or dec >= 0:
         return None, None
@@ -703,10 +706,14 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
         nodes = nodes[np.isin(nodes, problem.free_nodes, assume_unique=True)].astype(np.int64)
         if nodes.size == 0:
             return None, tried
-        cur = rel.relaxed(state, cur, nodes, stats)
+        # (the full step's trial is kept whole: the search goes on from it if
+        # this fails; a later round's start is this function's own)
+        cur = rel.relaxed(state, cur, nodes, stats, consume=r > 0)
         if not cur.finite():
             return None, tried
         step = np.take(cur.x, free) - np.take(it.x, free)
+        if float(np.max(np.abs(step))) > max_step:
+            return None, tried
         if merit.accepts(it, cur, step, float(it.g @ step), 1.0):
             stats.relaxed += 1
             logger.debug("full step rejected; kept with %d junctions at %d members "

@@ -87,17 +87,23 @@ RELAX_HOT = 0.1
 RELAX_MIN_NODES = 4000
 
 
-def _relax(problem, state, it, stats, residual):
+def _relax(problem, state, it, stats, residual, max_step=np.inf):
     """Relax the junctions with the largest residuals locally
     (:mod:`skfem_peel.relax`); the relaxed iterate replaces ``it`` if it is
-    better by the merit (energy, or residual norm for the paper's criterion)."""
+    better by the merit (energy, or residual norm for the paper's criterion)
+    and moves no junction farther than ``max_step`` (the largest nodal move
+    of a correction, :class:`~skfem_peel.iterate.Settings`)."""
     # residual norm at each node with a free DOF (no (3, nnodes) temporary)
     rn = np.sqrt(np.bincount(problem.free_node, it.r ** 2,
                              minlength=problem.model.nnodes))
     hot = np.nonzero(rn > RELAX_HOT * rn.max())[0]
-    new = relax.of(problem).relaxed(state, it, hot, stats, residual)
-    if new.finite() and (new.norm < it.norm if residual else it.energy_change(new) <= 0):
+    # (it is given up to the relaxation, which patches its arrays in place
+    # and puts them back if the relaxed iterate is not kept)
+    new = relax.of(problem).relaxed(state, it, hot, stats, residual, consume=True)
+    if (new.finite() and relax.largest_move(it.x, new.x, hot) <= max_step
+            and (new.norm < it.norm if residual else it.energy_change(new) <= 0)):
         return new
+    new.restore()
     return it
 
 
@@ -223,14 +229,15 @@ def _newton(problem, state, tau, cfg, merit_name, x0, patience, stats):
                              f"(no step lowers the {merit.name}; largest at "
                              f"{_worst(problem, it.r)})", status="diverged") from None
         if relaxes and it.norm > tol:
-            it = _relax(problem, state, it, stats, merit.name != "energy")
+            it = _relax(problem, state, it, stats, merit.name != "energy", cfg.max_step)
         if STRAIGHTEN and it.norm > tol:
             it = _straighten(problem, state, it, stats, merit)
         stats.iterations += 1
         stats.residuals.append(it.norm)
-        logger.debug("iteration %d: residual %.3e, %d fronts moving, %d slack",
-                     stats.iterations, it.norm, int(it.ev.moving.sum()),
-                     int(it.ev.slack.sum()))
+        if logger.isEnabledFor(logging.DEBUG):           # (two passes, only for the log)
+            logger.debug("iteration %d: residual %.3e, %d fronts moving, %d slack",
+                         stats.iterations, it.norm, int(it.ev.moving.sum()),
+                         int(it.ev.slack.sum()))
         tol = tolerance(problem, it, cfg)
     return _converged_state(state, tau, it), it.ev, stats
 

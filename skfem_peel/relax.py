@@ -32,6 +32,19 @@ def priority(nodes: np.ndarray) -> np.ndarray:
     return z ^ (z >> np.uint64(31))
 
 
+def largest_move(x0: np.ndarray, x1: np.ndarray, nodes: np.ndarray) -> float:
+    """The largest coordinate change of ``nodes`` from positions ``x0`` to
+    ``x1`` (both ``(3, nnodes)``): a relaxation moves only its junctions.
+
+    >>> x0 = np.zeros((3, 3)); x1 = x0.copy(); x1[2, 1] = -0.5
+    >>> largest_move(x0, x1, np.array([1]))
+    0.5
+    """
+    if nodes.size == 0:
+        return 0.0
+    return float(np.max(np.abs(np.take(x1, nodes, axis=1) - np.take(x0, nodes, axis=1))))
+
+
 def of(problem) -> "Relaxation":
     """The local relaxation data of ``problem`` (made on first use, kept on it)."""
     rel = getattr(problem, "_relaxation", None)
@@ -164,18 +177,28 @@ class Relaxation:
         np.add.at(H, own, k.reshape(9, -1).T)
         return Wn, g, H.reshape(-1, 3, 3)
 
-    def moved(self, ev, x, nodes, l_p_n, detached, energies=None):
+    def moved(self, ev, x, nodes, l_p_n, detached, energies=None, inplace=False):
         """The evaluation at ``x``, which differs from the positions of
         ``ev`` only at the free ``nodes``, made from ``ev`` by evaluating
         again only the members of those nodes (their return map, forces and
         the residual's change at their ends); moves their fronts in ``x``.
         ``energies``: ``ev``'s ``(W, A)`` (member and adhesion energies), if
-        known, patched the same way.  Returns ``(evaluation, number of
-        members evaluated, energies or None)``, or None where a full
-        evaluation is needed (the NumPy evaluation, which keeps whole member
-        states; substrate contact; or when the members are a large part of
-        all)."""
-        from .problem import Evaluation           # (problem imports this module)
+        known, patched the same way.  Where ``ev`` has the compiled
+        evaluation's sums (:class:`~skfem_peel.problem.Sums`), so has the
+        result: patched with the members' and fronts' changes (the maxima
+        exact), so that no test passes over the arrays again.
+
+        ``inplace``: ``ev``'s arrays (and ``energies``) are patched in place
+        and shared by the result (no copy of a whole array): ``ev`` describes
+        the new state until the returned ``undo()`` puts back the values it
+        had (it is then correct again, and the result is not).  Returns
+        ``(evaluation, number of members evaluated, energies or None, energy
+        change or None, undo or None)`` — the energy change is ``Phi(new) -
+        Phi(ev)`` member by member (where ``energies`` are given) — or None
+        where a full evaluation is needed (the NumPy evaluation, which keeps
+        whole member states; substrate contact; or when the members are a
+        large part of all)."""
+        from .problem import Evaluation, Sums     # (problem imports this module)
         pb = self.problem
         m = pb.model
         if not pb._fused or pb.contact or not ev.ms.lean:
@@ -187,62 +210,122 @@ class Relaxation:
         p = self.peel_of[E]
         is_p = p >= 0
         ip = p[is_p]
-        l_p, active, moving = ev.l_p.copy(), ev.active.copy(), ev.moving.copy()
         ipl = ip[~detached[ip]]
+        act = mov = None
         if ipl.size:                              # the return map of their fronts
             lp, act, mov, _ = return_map(
                 np.take(x, m.t[0, m.peel_elem[ipl]], axis=1), m.X_e[:, ipl], m.n_p[:, ipl],
                 pb.l0_p[ipl], l_p_n[ipl], pb.EA_p[ipl], m.adhesion, ipl, pb.phi_fn,
                 tension_only=True, l_p0=ev.l_p[ipl], compiled=self.compiled)
-            l_p[ipl], active[ipl], moving[ipl] = lp, act, mov
             x[:, m.front_node[ipl]] = m.X_e[:, ipl] + lp * m.n_p[:, ipl]      # eq. 1
+        else:
+            lp = np.zeros(0)
+        live = ~detached[ip]
+        lp_ip = ev.l_p[ip]                        # the peel lengths of the members' fronts
+        lp_ip[live] = lp
         lp_e = np.zeros(E.size)
-        lp_e[is_p] = l_p[ip]
+        lp_e[is_p] = lp_ip
         geo = old.require_geometry()
         off = None if geo.off is None else geo.off[E]
         new = member_state(x, m.t[:, E], m.l0[E], pb.EA[E], lp_e, off)
         # the residual's change at the members' ends: -N n at starts, +N n at ends
         dF = new.N * new.n - old.N[E] * geo.n(old.l[E], E)
-        g = pb.member_forces(E, dF, out=ev.g.copy())
-        arrays = []
-        for a, b in ((old.l, new.l), (old.N, new.N), (old.dN_dl, new.dN_dl),
-                     (old.slack, new.slack)):
-            a = a.copy()
-            a[E] = b
-            arrays.append(frozen(a))
-        l, N, dN_dl, slack = arrays
+        dW = W_E = A_ip = None
+        if energies is not None:
+            W_E = new.energy(pb.EA[E])
+            A_ip = m.adhesion.energy_of(ip, lp_ip) if ip.size else np.zeros(0)
+            W0, A0 = energies
+            dW = float(np.sum(W_E - W0[E])) + float(np.sum(A_ip - A0[ip]))
+        sums = None
+        if ev.sums is not None:
+            sums = _patched_sums(ev, geo.x, x, nodes, ipl, lp, old.N[E], old.l[E], new,
+                                 energies, E, ip, W_E, A_ip, Sums)
+        free_dofs = self._free_dofs(np.unique(m.t[:, E]))
+        if inplace:
+            saved = [(a, idx, a[idx].copy()) for a, idx in (
+                (ev.l_p, ipl), (ev.active, ipl), (ev.moving, ipl), (old.l, E), (old.N, E),
+                (old.dN_dl, E), (old.slack, E), (ev.g, free_dofs))]
+            if energies is not None:
+                saved += [(energies[0], E, energies[0][E].copy()),
+                          (energies[1], ip, energies[1][ip].copy())]
+
+            def undo():
+                for a, idx, v in saved:
+                    _put(a, idx, v)
+                saved.clear()
+            l_p, active, moving, g = ev.l_p, ev.active, ev.moving, ev.g
+            l, N, dN_dl, slack = old.l, old.N, old.dN_dl, old.slack
+        else:
+            undo = None
+            l_p, active, moving, g = ev.l_p.copy(), ev.active.copy(), ev.moving.copy(), \
+                ev.g.copy()
+            l, N, dN_dl, slack = old.l.copy(), old.N.copy(), old.dN_dl.copy(), \
+                old.slack.copy()
+        if ipl.size:
+            _put(l_p, ipl, lp)
+            _put(active, ipl, act)
+            _put(moving, ipl, mov)
+        for a, b in ((l, new.l), (N, new.N), (dN_dl, new.dN_dl), (slack, new.slack)):
+            _put(a, E, b)
+        g.flags.writeable = True
+        pb.member_forces(E, dF, out=g)
+        if energies is not None:
+            W, A = energies if inplace else (energies[0].copy(), energies[1].copy())
+            _put(W, E, W_E)
+            if ip.size:
+                _put(A, ip, A_ip)
+            energies = (W, A)
         geometry = Geometry(frozen(x), geo.t0, geo.t1, geo.l0, geo.peel_elem,
                             frozen(l_p), geo.off)
-        out = Evaluation(l_p, active, moving, MemberState(l, None, None, None, N, dN_dl,
-                                                           slack, geometry),
+        out = Evaluation(l_p, active, moving, MemberState(frozen(l), None, None, None,
+                                                           frozen(N), frozen(dN_dl),
+                                                           frozen(slack), geometry),
                          None, pb, detached)
         out.g = g
-        if energies is not None:
-            W, A = energies[0].copy(), energies[1].copy()
-            W[E] = new.energy(pb.EA[E])
-            if ip.size:
-                A[ip] = m.adhesion.energy_of(ip, l_p[ip])
-            energies = (W, A)
-        return out, E.size, energies
+        if sums is not None and sums.N_max is None:
+            sums = sums._replace(N_max=float(np.max(np.abs(N), initial=0.0)))
+        out.sums = sums
+        if sums is not None and ev.energies is not None and energies is not None:
+            out.energies = energies
+        return out, E.size, energies, dW, undo
 
-    def relaxed(self, state, it, nodes, stats, residual=False):
-        """A new iterate: ``it`` with its free ``nodes`` relaxed (``it`` is
-        unchanged; the local member evaluations counted in ``stats.local``).
-        Only the members of the relaxed junctions are evaluated again where
-        :meth:`moved` can patch ``it``'s evaluation; else in full."""
+    def _free_dofs(self, nodes: np.ndarray) -> np.ndarray:
+        """The free DOFs (indices into a free-DOF vector) of ``nodes``."""
+        p = self.problem.pattern
+        fp = p.fpos[nodes]
+        d = p.node_dofs[:, fp[fp >= 0]]
+        return d[d >= 0]
+
+    def relaxed(self, state, it, nodes, stats, residual=False, consume=False):
+        """A new iterate: ``it`` with its free ``nodes`` relaxed (the local
+        member evaluations counted in ``stats.local``).  Only the members of
+        the relaxed junctions are evaluated again where :meth:`moved` can
+        patch ``it``'s evaluation; else in full.  ``it`` is unchanged, unless
+        ``consume``: then the new iterate may share (and has patched) ``it``'s
+        arrays, ``it`` must not be read again, and ``new.restore()`` (where
+        it shares them) gives ``it`` its values back and makes ``new``
+        invalid; ``it.energy_change(new)`` is known without a pass."""
         from .iterate import Iterate, iterate
         pb = self.problem
         x = pb.copy_positions(it.x)
         stats.local += self.relax(x, state.l_p, state.detached, it.ev.l_p, nodes,
                                   residual=residual)
         patch = self.moved(it.ev, x, nodes, state.l_p, state.detached,
-                           it._energies if it._energies is not None else it.ev.energies)
+                           it._energies if it._energies is not None else it.ev.energies,
+                           inplace=consume)
         if patch is None:
-            return iterate(pb, state, x, stats, l_p0=it.ev.l_p)
-        ev, n_members, energies = patch
+            new = iterate(pb, state, x, stats, l_p0=it.ev.l_p)
+            new.restore = _nothing                # (nothing of it is shared)
+            return new
+        ev, n_members, energies, dW, undo = patch
         stats.local += n_members
-        return Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)), np.zeros(0, np.int64),
-                       _energies=energies)
+        new = Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)), np.zeros(0, np.int64),
+                      _energies=energies)
+        if dW is not None:
+            import weakref
+            it._change = (weakref.ref(new), dW)
+        new.restore = undo if undo is not None else _nothing
+        return new
 
     def ring(self, nodes: np.ndarray) -> np.ndarray:
         """``nodes`` and their neighbours (the other ends of their members)."""
@@ -325,7 +408,7 @@ class Relaxation:
         counts only the nodes still iterating."""
         pb = self.problem
         m = pb.model
-        order = np.concatenate(self.colouring(nodes))
+        order = np.concatenate(self.colouring(nodes)).astype(np.int64, copy=False)   # (one type)
         Jb = m.adhesion.Jb_all(l_p_n)[0]
         y = x if x.flags.c_contiguous and x.dtype == np.float64 else np.ascontiguousarray(x, float)
         u = fast._unsigned
@@ -344,3 +427,45 @@ class Relaxation:
         if y is not x:
             x[...] = y
         return int(cost)
+
+
+def _put(a: np.ndarray, idx: np.ndarray, v) -> None:
+    """``a[idx] = v`` into an array an evaluation froze (read-only again after)."""
+    w = a.flags.writeable
+    a.flags.writeable = True
+    a[idx] = v
+    a.flags.writeable = w
+
+
+def _patched_sums(ev, x0, x, nodes, ipl, lp, oN, ol, new, energies, E, ip, W_E, A_ip, Sums):
+    """``ev``'s sums (:class:`~skfem_peel.problem.Sums`) with the members
+    ``E`` changed (old forces ``oN`` and lengths ``ol``, new state ``new``,
+    new energies ``W_E``), their fronts ``ip`` (the live ones ``ipl`` at new
+    peel lengths ``lp``, adhesion energies ``A_ip``) and the positions of
+    ``nodes`` and those fronts (``x0`` -> ``x``).  A maximum stays exact: where
+    the old one may have sat at a changed entry it is taken again over the
+    whole array (``N_max``: None, for the caller's array once patched)."""
+    m = ev.problem.model
+    s = ev.sums
+    nN = new.N
+    N_max = max(s.N_max, float(np.max(np.abs(nN), initial=0.0)))
+    if oN.size and float(np.max(np.abs(oN))) >= s.N_max:
+        N_max = None
+    changed = np.concatenate((nodes, m.front_node[ipl]))
+    x_max = max(s.x_max, float(np.max(np.abs(np.take(x, changed, axis=1)), initial=0.0)))
+    if changed.size and float(np.max(np.abs(np.take(x0, changed, axis=1)))) >= s.x_max:
+        x_max = float(np.max(np.abs(x)))
+    E_abs = s.E_abs
+    if W_E is not None and ev.energies is not None:
+        W0, A0 = energies
+        E_abs += (float(np.sum(np.abs(W_E))) - float(np.sum(np.abs(W0[E])))
+                  + float(np.sum(np.abs(A_ip))) - float(np.sum(np.abs(A0[ip]))))
+    return Sums(s.N - float(np.sum(oN)) + float(np.sum(nN)),
+                s.l - float(np.sum(ol)) + float(np.sum(new.l)),
+                s.l_p - float(np.sum(ev.l_p[ipl])) + float(np.sum(lp)),
+                N_max, s.N_sq - float(np.dot(oN, oN)) + float(np.dot(nN, nN)),
+                x_max, E_abs)
+
+
+def _nothing() -> None:
+    """What ``restore()`` does where the relaxed iterate shares no array."""

@@ -78,7 +78,8 @@ def solve(scene: Union[Scene, Model], increments: int = _D["increments"], formul
         exact, so converged states do not depend on it.
     max_step
         Largest nodal move of one Newton correction (default: the longest
-        element), a guard against wild first iterations.
+        element), a guard against wild first iterations; a local relaxation
+        of junctions that moves one farther is not kept either.
     linear_solver
         "auto" (QDLDL when installed, else SuperLU), "qdldl" or "superlu";
         see :mod:`skfem_peel.linsolve`.

@@ -348,8 +348,8 @@ def test_relaxed_full_steps_change_the_count_not_the_result(monkeypatch):
     kept = []
     real = globalization.relaxed_full_step
 
-    def watched(problem, state, it, du, trial, merit, stats):
-        out = real(problem, state, it, du, trial, merit, stats)
+    def watched(problem, state, it, du, trial, merit, stats, *rest):
+        out = real(problem, state, it, du, trial, merit, stats, *rest)
         if out[0] is not None:
             step = np.take(out[0].x, problem.free_flat) - np.take(it.x, problem.free_flat)
             kept.append((it.energy_change(out[0]), float(it.g @ step), it.noise()))

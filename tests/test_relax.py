@@ -96,7 +96,7 @@ def test_moved_members_of_a_tree_without_fronts(monkeypatch):
     x1 = x.copy()
     Relaxation(pb).relax(x1, np.zeros(0), det, ev.l_p, hot)
     assert np.any(x1 != x)
-    new, _, (W, A) = Relaxation(pb).moved(ev, x1, hot, np.zeros(0), det, pb.energy(ev))
+    new, _, (W, A), _, _ = Relaxation(pb).moved(ev, x1, hot, np.zeros(0), det, pb.energy(ev))
     full = pb.evaluate(x1.copy(), np.zeros(0), det)
     F = np.abs(full.ms.N).max()
     np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
@@ -104,12 +104,15 @@ def test_moved_members_of_a_tree_without_fronts(monkeypatch):
     assert A.size == 0
 
 
+@pytest.mark.parametrize("inplace", [False, True])
 @pytest.mark.parametrize("formulation", ["consistent", "paper"])
-def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypatch):
+def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, inplace, monkeypatch):
     """After a relaxation the iterate is made from the last one by evaluating
     again only the members of the relaxed junctions (compiled evaluation):
-    forces, residual, peel lengths, fronts and energies equal those of a full
-    evaluation of the same positions, to round-off."""
+    forces, residual, peel lengths, fronts, energies, the energy change and
+    the sums the iteration's tests read equal those of a full evaluation of
+    the same positions, to round-off (the maxima exactly).  Patched in place,
+    the last evaluation gets back every value it had when undone."""
     pytest.importorskip("numba")
     monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
     scene, _ = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=1.2)
@@ -130,7 +133,16 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypa
     x1 = x.copy()
     rel.relax(x1, lp_n, det, ev.l_p, hot)
     assert np.any(x1 != x)
-    new, _, (W, A) = rel.moved(ev, x1, hot, lp_n, det, pb.energy(ev))
+    energies = tuple(a.copy() for a in pb.energy(ev))
+    before = {k: a.copy() for k, a in (("l_p", ev.l_p), ("active", ev.active),
+                                        ("moving", ev.moving), ("g", ev.g), ("l", ev.ms.l),
+                                        ("N", ev.ms.N), ("dN_dl", ev.ms.dN_dl),
+                                        ("slack", ev.ms.slack), ("W", energies[0]),
+                                        ("A", energies[1]))}
+    sums0 = ev.sums
+    E0 = float(np.sum(energies[0]) + np.sum(energies[1]))
+    new, _, (W, A), dW, undo = rel.moved(ev, x1, hot, lp_n, det, energies, inplace=inplace)
+    assert (undo is not None) == inplace and (new.ms.N is ev.ms.N) == inplace
     full = pb.evaluate(x1.copy(), lp_n, det, ev.l_p)
     F = np.abs(full.ms.N).max()
     np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
@@ -144,6 +156,22 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, monkeypa
     W_full, A_full = pb.energy(full)
     np.testing.assert_allclose(W, W_full, rtol=1e-10, atol=1e-14 * F)
     np.testing.assert_allclose(A, A_full, rtol=1e-10, atol=1e-16)
+    E1 = float(np.sum(W_full) + np.sum(A_full))
+    assert dW == pytest.approx(E1 - E0, rel=1e-8, abs=1e-13 * abs(E0))
+    got, want = new.sums, full.sums
+    assert got is not None and want is not None
+    assert got.N_max == want.N_max and got.x_max == want.x_max
+    for k in ("N", "l", "l_p", "N_sq"):
+        assert getattr(got, k) == pytest.approx(getattr(want, k), rel=1e-12, abs=1e-12 * F)
+    if formulation == "consistent":      # (the energies made in the evaluation's pass)
+        assert got.E_abs == pytest.approx(want.E_abs, rel=1e-12)
+    if inplace:
+        undo()
+        assert ev.sums is sums0
+        for k, a in (("l_p", ev.l_p), ("active", ev.active), ("moving", ev.moving),
+                     ("g", ev.g), ("l", ev.ms.l), ("N", ev.ms.N), ("dN_dl", ev.ms.dN_dl),
+                     ("slack", ev.ms.slack), ("W", energies[0]), ("A", energies[1])):
+            assert np.array_equal(a, before[k]), k
 
 
 @pytest.mark.parametrize("formulation", ["consistent", "paper"])
@@ -186,3 +214,43 @@ def test_compiled_relaxation_equals_the_numpy_one(formulation, with_l_p, monkeyp
     assert np.abs(a - x).max() > 1e-6                 # it moved the junctions
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(x).max())
     assert 0 < costs[0] <= costs[1]
+
+
+def test_relaxation_moves_no_junction_farther_than_max_step():
+    """``max_step`` (the largest nodal move of a correction) holds for the
+    local relaxations too: the relaxation of a tree's junctions out of
+    equilibrium after every step (``newton._relax``), and a full step's worst
+    junctions relaxed (``globalization.relaxed_full_step``), are kept without
+    a bound and refused under a bound smaller than their largest move."""
+    from skfem_peel import globalization, relax
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.problem import State
+    scene, info = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=2.0)
+    m = scene.compile()
+    pb = Problem(m, "consistent", tension_only="slack")
+    n = m.npeel
+    state = State(0.0, m.X.copy(), np.zeros(n), np.zeros(n, bool), np.zeros(m.nelems, bool))
+    x = m.X.copy()
+    pb.place_prescribed(x, 0.2 * m.t_end)          # the root pulled, the junctions left behind
+    it = iterate(pb, state, x, Stats())
+    free = newton._relax(pb, state, it, Stats(), False)
+    assert free is not it and it.energy_change(free) < 0
+    rn = np.sqrt(np.bincount(pb.free_node, it.r ** 2, minlength=m.nnodes))
+    hot = np.nonzero(rn > newton.RELAX_HOT * rn.max())[0]
+    move = relax.largest_move(it.x, free.x, hot)
+    assert move == relax.largest_move(it.x, free.x, pb.free_nodes) > 0
+    assert newton._relax(pb, state, it, Stats(), False, 0.5 * move) is it
+    assert newton._relax(pb, state, it, Stats(), False, 2.0 * move) is not it
+
+    # a Newton step with one junction thrown: kept with it relaxed, or refused
+    merit = globalization.Energy()
+    du = merit.direction(pb, it, Stats())
+    j = pb.free_nodes[pb.free_nodes.size // 2]
+    du[pb.free_node == j] += 0.3
+    kept, _ = globalization.relaxed_full_step(pb, state, it, du, None, merit, Stats())
+    assert kept is not None
+    move = relax.largest_move(it.x, kept.x, pb.free_nodes)
+    assert move > 0
+    for bound, ok in ((move * (1 + 1e-9), True), (0.5 * move, False)):
+        got, _ = globalization.relaxed_full_step(pb, state, it, du, None, merit, Stats(), bound)
+        assert (got is not None) == ok
