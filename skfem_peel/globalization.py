@@ -678,8 +678,8 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
     the junctions' neighbours relaxed with them.  ``trial``: the full step's
     evaluated trial (None: its rejection was proven without it; it is
     evaluated here).  A relaxation that moves a junction farther than
-    ``max_step`` from ``it`` (the largest nodal move of a correction) is not
-    kept.  Energy merit only, no contact."""
+    ``max_step`` (the largest nodal move of a correction) from where the
+    step put it is not kept.  Energy merit only, no contact."""
     dec = float(it.g @ du)
     if merit.name != "energy" or problem.contact or dec >= 0:
         return None, None
@@ -694,6 +694,7 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
     free = problem.free_flat
     cap = int(RELAX_SHARE * m.nelems)
     cur, step = trial, du
+    moved = np.zeros(0, np.int64)            # every junction relaxed so far
     for r in range(RELAX_ROUNDS):
         ex, total = member_excess(problem, it, cur, step)
         need = total - (1.0 - RELAX_MARGIN) * -dec
@@ -711,9 +712,10 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
         cur = rel.relaxed(state, cur, nodes, stats, consume=r > 0)
         if not cur.finite():
             return None, tried
+        moved = np.union1d(moved, nodes)
+        if relax.largest_move(trial.x, cur.x, moved) > max_step:
+            return None, tried             # (the relaxation's own move, from the trial)
         step = np.take(cur.x, free) - np.take(it.x, free)
-        if float(np.max(np.abs(step))) > max_step:
-            return None, tried
         if merit.accepts(it, cur, step, float(it.g @ step), 1.0):
             stats.relaxed += 1
             logger.debug("full step rejected; kept with %d junctions at %d members "

@@ -272,6 +272,9 @@ class Problem:
         new = object.__new__(Problem)
         new.__dict__.update(self.__dict__)
         new.phi_fn, new.formulation = phi_fn, formulation
+        rel = self.__dict__.get("_relaxation")
+        if rel is not None:           # (its arrays shared; its criterion the new one's)
+            new.__dict__["_relaxation"] = rel.of_problem(new)
         return new
 
     @property

@@ -72,6 +72,15 @@ class Relaxation:
         self.free_mask = np.zeros((3, m.nnodes), bool)
         self.free_mask[problem.free_comp, problem.free_node] = True
 
+    def of_problem(self, problem) -> "Relaxation":
+        """The same relaxation data (member lists, free components) for
+        ``problem``, the same model with another criterion
+        (:meth:`~skfem_peel.problem.Problem.with_criterion`)."""
+        new = object.__new__(Relaxation)
+        new.__dict__.update(self.__dict__)
+        new.problem = problem
+        return new
+
     @property
     def compiled(self) -> bool:
         """Whether the return maps of the local states are compiled: by the
@@ -302,17 +311,19 @@ class Relaxation:
         the relaxed junctions are evaluated again where :meth:`moved` can
         patch ``it``'s evaluation; else in full.  ``it`` is unchanged, unless
         ``consume``: then the new iterate may share (and has patched) ``it``'s
-        arrays, ``it`` must not be read again, and ``new.restore()`` (where
-        it shares them) gives ``it`` its values back and makes ``new``
-        invalid; ``it.energy_change(new)`` is known without a pass."""
+        arrays — of ``it`` only its positions, its norm and
+        ``it.energy_change(new)`` (known without a pass) may be read — and
+        ``new.restore()`` gives ``it`` its values back and makes ``new``
+        invalid.  (Where the energies are not known the arrays are shared
+        only for the paper's criterion, whose merit is the residual norm.)"""
         from .iterate import Iterate, iterate
         pb = self.problem
         x = pb.copy_positions(it.x)
         stats.local += self.relax(x, state.l_p, state.detached, it.ev.l_p, nodes,
                                   residual=residual)
-        patch = self.moved(it.ev, x, nodes, state.l_p, state.detached,
-                           it._energies if it._energies is not None else it.ev.energies,
-                           inplace=consume)
+        energies = it._energies if it._energies is not None else it.ev.energies
+        patch = self.moved(it.ev, x, nodes, state.l_p, state.detached, energies,
+                           inplace=consume and (energies is not None or residual))
         if patch is None:
             new = iterate(pb, state, x, stats, l_p0=it.ev.l_p)
             new.restore = _nothing                # (nothing of it is shared)

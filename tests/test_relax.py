@@ -130,10 +130,15 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, inplace,
     rel = Relaxation(pb)
     rn = np.sqrt(np.bincount(pb.free_node, ev.g ** 2, minlength=m.nnodes))
     hot = np.nonzero(rn > 0.05 * rn.max())[0]
+    # one strip at a hot junction detached (its member off: not returned again)
+    det[np.nonzero(np.isin(pb.start_p, hot))[0][0]] = True
+    x = x.copy()                                      # (the evaluation froze the positions)
+    ev = pb.evaluate(x, lp_n, det)
     x1 = x.copy()
     rel.relax(x1, lp_n, det, ev.l_p, hot)
     assert np.any(x1 != x)
-    energies = tuple(a.copy() for a in pb.energy(ev))
+    # the evaluation's own (frozen) energies where it made them, as a solve passes them
+    energies = ev.energies if ev.energies is not None else pb.energy(ev)
     before = {k: a.copy() for k, a in (("l_p", ev.l_p), ("active", ev.active),
                                         ("moving", ev.moving), ("g", ev.g), ("l", ev.ms.l),
                                         ("N", ev.ms.N), ("dN_dl", ev.ms.dN_dl),
@@ -143,7 +148,7 @@ def test_evaluation_of_the_moved_members_equals_a_full_one(formulation, inplace,
     E0 = float(np.sum(energies[0]) + np.sum(energies[1]))
     new, _, (W, A), dW, undo = rel.moved(ev, x1, hot, lp_n, det, energies, inplace=inplace)
     assert (undo is not None) == inplace and (new.ms.N is ev.ms.N) == inplace
-    full = pb.evaluate(x1.copy(), lp_n, det, ev.l_p)
+    full = pb.evaluate(x1.copy(), lp_n, det, before["l_p"])
     F = np.abs(full.ms.N).max()
     np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
     np.testing.assert_allclose(new.ms.N, full.ms.N, rtol=0, atol=1e-12 * F)
@@ -216,41 +221,101 @@ def test_compiled_relaxation_equals_the_numpy_one(formulation, with_l_p, monkeyp
     assert 0 < costs[0] <= costs[1]
 
 
-def test_relaxation_moves_no_junction_farther_than_max_step():
+def test_relaxation_moves_no_junction_farther_than_max_step(monkeypatch):
     """``max_step`` (the largest nodal move of a correction) holds for the
-    local relaxations too: the relaxation of a tree's junctions out of
-    equilibrium after every step (``newton._relax``), and a full step's worst
-    junctions relaxed (``globalization.relaxed_full_step``), are kept without
-    a bound and refused under a bound smaller than their largest move."""
+    local relaxations too, measured from where they start: the relaxation of
+    a tree's junctions out of equilibrium after a step (``newton._relax``,
+    which patches the iterate's arrays in place) is kept without a bound and
+    refused under a bound below its largest move — the iterate then has
+    every value back, bit for bit — and so is a full step's worst junctions'
+    relaxation (``globalization.relaxed_full_step``), also for a step capped
+    at ``max_step`` as the line search caps it."""
+    pytest.importorskip("numba")
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
     from skfem_peel import globalization, relax
-    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.iterate import Settings, Stats, iterate
     from skfem_peel.problem import State
     scene, info = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=2.0)
     m = scene.compile()
     pb = Problem(m, "consistent", tension_only="slack")
+    assert pb._fused                                  # (the patched evaluation)
     n = m.npeel
     state = State(0.0, m.X.copy(), np.zeros(n), np.zeros(n, bool), np.zeros(m.nelems, bool))
     x = m.X.copy()
     pb.place_prescribed(x, 0.2 * m.t_end)          # the root pulled, the junctions left behind
-    it = iterate(pb, state, x, Stats())
-    free = newton._relax(pb, state, it, Stats(), False)
-    assert free is not it and it.energy_change(free) < 0
-    rn = np.sqrt(np.bincount(pb.free_node, it.r ** 2, minlength=m.nnodes))
+
+    def fresh():                                   # (a relaxation may consume its iterate)
+        return iterate(pb, state, x.copy(), Stats())
+
+    def values(it):
+        ev = it.ev
+        return [a.copy() for a in (ev.l_p, ev.active, ev.moving, it.g, ev.ms.l, ev.ms.N,
+                                   ev.ms.dN_dl, ev.ms.slack, *it._energy())]
+
+    ref = fresh()
+    rn = np.sqrt(np.bincount(pb.free_node, ref.r ** 2, minlength=m.nnodes))
     hot = np.nonzero(rn > newton.RELAX_HOT * rn.max())[0]
-    move = relax.largest_move(it.x, free.x, hot)
-    assert move == relax.largest_move(it.x, free.x, pb.free_nodes) > 0
+    it = fresh()
+    kept = newton._relax(pb, state, it, Stats(), False)
+    assert kept is not it and kept.ev.ms.N is it.ev.ms.N     # kept, patched in place
+    assert ref.energy_change(kept) < 0
+    move = relax.largest_move(ref.x, kept.x, hot)
+    assert move == relax.largest_move(ref.x, kept.x, pb.free_nodes) > 0
+    it = fresh()
+    before = values(it)
     assert newton._relax(pb, state, it, Stats(), False, 0.5 * move) is it
-    assert newton._relax(pb, state, it, Stats(), False, 2.0 * move) is not it
+    assert all(np.array_equal(a, b) for a, b in zip(values(it), before))
+    assert newton._relax(pb, state, fresh(), Stats(), False, 2.0 * move) is not None
 
     # a Newton step with one junction thrown: kept with it relaxed, or refused
     merit = globalization.Energy()
-    du = merit.direction(pb, it, Stats())
+    du = merit.direction(pb, ref, Stats())
     j = pb.free_nodes[pb.free_nodes.size // 2]
     du[pb.free_node == j] += 0.3
-    kept, _ = globalization.relaxed_full_step(pb, state, it, du, None, merit, Stats())
-    assert kept is not None
-    move = relax.largest_move(it.x, kept.x, pb.free_nodes)
-    assert move > 0
-    for bound, ok in ((move * (1 + 1e-9), True), (0.5 * move, False)):
-        got, _ = globalization.relaxed_full_step(pb, state, it, du, None, merit, Stats(), bound)
-        assert (got is not None) == ok
+    for cap in (np.inf, 0.999 * float(np.abs(du).max())):
+        d = globalization._capped(du, Settings(max_step=cap))     # as the search caps it
+        at = pb.add_free(ref.x, d)                                   # where the step puts them
+        got, _ = globalization.relaxed_full_step(pb, state, ref, d, None, merit, Stats())
+        assert got is not None
+        own = relax.largest_move(at, got.x, pb.free_nodes)
+        assert 0 < own < 0.5 * cap
+        for bound, ok in ((cap, True), (own * (1 + 1e-9), True), (0.5 * own, False)):
+            got, _ = globalization.relaxed_full_step(pb, state, ref, d, None, merit, Stats(),
+                                                     bound)
+            assert (got is not None) == ok, (cap, bound)
+
+
+def test_a_problem_with_another_criterion_relaxes_with_its_own(monkeypatch):
+    """``Problem.with_criterion`` (the consistent restart of a paper solve)
+    shares the relaxation's member lists but not its criterion: a relaxed
+    iterate of the consistent problem made after the paper problem has
+    relaxed equals a full consistent evaluation of its positions."""
+    pytest.importorskip("numba")
+    monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
+    from skfem_peel import relax
+    from skfem_peel.iterate import Stats, iterate
+    from skfem_peel.peel import phi_consistent
+    from skfem_peel.problem import State
+    scene, _ = hierarchy(levels=4, branching=4, J=1.0 / 4 ** 5, delta=1.2)
+    m = scene.compile()
+    res = sp.solve(m, increments=12, tension_only="slack", formulation="consistent")
+    lp_n = res.peel_length[-1].copy()
+    det = np.zeros(m.npeel, bool)
+    state = State(0.0, res.positions[-1].copy(), lp_n, det, np.zeros(m.nelems, bool))
+    paper = Problem(m, "paper", tension_only="slack")
+    relax.of(paper)                                   # (the paper iteration relaxed first)
+    pc = paper.with_criterion(phi_consistent, "consistent")
+    rel = relax.of(pc)
+    assert rel.problem is pc and relax.of(paper).problem is paper
+    assert rel.members is relax.of(paper).members     # (the lists shared)
+    x = res.positions[-1].copy()
+    pc.place_prescribed(x, 1.05 * m.t_end)            # a little further: fronts move
+    it = iterate(pc, state, x, Stats())
+    assert it.ev.moving.any()
+    rn = np.sqrt(np.bincount(pc.free_node, it.r ** 2, minlength=m.nnodes))
+    hot = np.nonzero(rn > 0.1 * rn.max())[0]
+    new = rel.relaxed(state, it, hot, Stats())
+    full = iterate(pc, state, new.x.copy(), Stats(), l_p0=new.ev.l_p)
+    F = np.abs(full.ev.ms.N).max()
+    np.testing.assert_allclose(new.ev.l_p, full.ev.l_p, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(new.g, full.g, rtol=0, atol=1e-12 * F)
