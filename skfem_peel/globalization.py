@@ -695,33 +695,44 @@ def relaxed_full_step(problem: Problem, state: State, it: Iterate, du: np.ndarra
     cap = int(RELAX_SHARE * m.nelems)
     cur, step = trial, du
     moved = np.zeros(0, np.int64)            # every junction relaxed so far
-    for r in range(RELAX_ROUNDS):
-        ex, total = member_excess(problem, it, cur, step)
-        need = total - (1.0 - RELAX_MARGIN) * -dec
-        worst = _largest(ex, need, cap) if need > 0 else None
-        if worst is None:
-            return None, tried
-        nodes = np.unique(m.t[:, worst])
-        if r:
-            nodes = rel.ring(nodes)
-        nodes = nodes[np.isin(nodes, problem.free_nodes, assume_unique=True)].astype(np.int64)
-        if nodes.size == 0:
-            return None, tried
-        # (the full step's trial is kept whole: the search goes on from it if
-        # this fails; a later round's start is this function's own)
-        cur = rel.relaxed(state, cur, nodes, stats, consume=r > 0)
-        if not cur.finite():
-            return None, tried
-        moved = np.union1d(moved, nodes)
-        if relax.largest_move(trial.x, cur.x, moved) > max_step:
-            return None, tried             # (the relaxation's own move, from the trial)
-        step = np.take(cur.x, free) - np.take(it.x, free)
-        if merit.accepts(it, cur, step, float(it.g @ step), 1.0):
-            stats.relaxed += 1
-            logger.debug("full step rejected; kept with %d junctions at %d members "
-                         "relaxed (round %d)", nodes.size, worst.size, r + 1)
-            return cur, tried
-    return None, tried
+    # each round patches the arrays of the iterate it starts from (the trial's
+    # first) in place; where no step is kept they are put back, last first, and
+    # the search goes on from the trial as it was
+    undo: list = []
+    kept = None
+    try:
+        for r in range(RELAX_ROUNDS):
+            ex, total = member_excess(problem, it, cur, step)
+            need = total - (1.0 - RELAX_MARGIN) * -dec
+            worst = _largest(ex, need, cap) if need > 0 else None
+            if worst is None:
+                break
+            nodes = np.unique(m.t[:, worst])
+            if r:
+                nodes = rel.ring(nodes)
+            nodes = nodes[np.isin(nodes, problem.free_nodes, assume_unique=True)].astype(
+                np.int64)
+            if nodes.size == 0:
+                break
+            cur = rel.relaxed(state, cur, nodes, stats, consume=True)
+            undo.append(cur.restore)
+            if not cur.finite():
+                break
+            moved = np.union1d(moved, nodes)
+            if relax.largest_move(trial.x, cur.x, moved) > max_step:
+                break                      # (the relaxation's own move, from the trial)
+            step = np.take(cur.x, free) - np.take(it.x, free)
+            if merit.accepts(it, cur, step, float(it.g @ step), 1.0):
+                stats.relaxed += 1
+                logger.debug("full step rejected; kept with %d junctions at %d members "
+                             "relaxed (round %d)", nodes.size, worst.size, r + 1)
+                kept = cur
+                break
+    finally:
+        if kept is None:
+            for restore in reversed(undo):
+                restore()
+    return kept, tried
 
 
 def first_direction(problem: Problem, it: Iterate, merit, stats: Stats,

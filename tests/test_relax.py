@@ -229,7 +229,8 @@ def test_relaxation_moves_no_junction_farther_than_max_step(monkeypatch):
     refused under a bound below its largest move — the iterate then has
     every value back, bit for bit — and so is a full step's worst junctions'
     relaxation (``globalization.relaxed_full_step``), also for a step capped
-    at ``max_step`` as the line search caps it."""
+    at ``max_step`` as the line search caps it; the trial it relaxed in place
+    then has its values back."""
     pytest.importorskip("numba")
     monkeypatch.setenv("SKFEM_PEEL_KERNEL", "numba")
     from skfem_peel import globalization, relax
@@ -283,6 +284,13 @@ def test_relaxation_moves_no_junction_farther_than_max_step(monkeypatch):
             got, _ = globalization.relaxed_full_step(pb, state, ref, d, None, merit, Stats(),
                                                      bound)
             assert (got is not None) == ok, (cap, bound)
+        # a trial the relaxation patched in place and did not keep is put back whole
+        trial = globalization._trial(pb, state, ref, d, Stats())
+        before = values(trial)
+        got, _ = globalization.relaxed_full_step(pb, state, ref, d, trial, merit, Stats(),
+                                                 0.5 * own)
+        assert got is None
+        assert all(np.array_equal(a, b) for a, b in zip(values(trial), before))
 
 
 def test_a_problem_with_another_criterion_relaxes_with_its_own(monkeypatch):
