@@ -426,8 +426,12 @@ def _ignore_interrupts() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
-def main(argv=None):
-    """Entry point of ``skfem-peel``; returns the exit status."""
+def main(argv=None, *, process: bool = False):
+    """The ``skfem-peel`` command line (``argv``: its arguments, else
+    ``sys.argv``); returns the exit status.  ``process``: the command is the
+    whole process (:func:`console`), which ends with it: an interrupted one
+    then keeps ignoring Ctrl-C and SIGTERM to its end; called from Python,
+    the handlers it replaced are put back."""
     args = build_parser().parse_args(argv)
     if getattr(args, "increments", None) is not None and args.command == "run" \
             and args.increments < 1:
@@ -437,7 +441,7 @@ def main(argv=None):
     if getattr(args, "every", None) is not None and args.every < 1:
         print("skfem-peel: error: --every must be a positive integer", file=sys.stderr)
         return EXIT_INPUT
-    args.process = argv is None      # (the whole process: it ends with this command)
+    args.process = process
     try:
         code = args.func(args)
         if code == EXIT_INTERRUPTED and args.process:
@@ -461,5 +465,11 @@ def main(argv=None):
         return EXIT_STOPPED
 
 
+def console() -> int:
+    """Entry point of the ``skfem-peel`` executable (and ``python -m
+    skfem_peel.cli``): :func:`main` as the whole process."""
+    return main(process=True)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console())

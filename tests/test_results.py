@@ -417,3 +417,32 @@ def test_an_unfinished_run_does_not_push_out_a_finished_one(tmp_path):
     w._csv.close()
     assert main(["run", str(CASE_III), "-o", str(d), "-q", "-n", "3"]) == 0
     assert not (d / "previous").exists() and not (d / "previous-unfinished").exists()
+
+
+def test_an_interrupted_command_called_from_python_puts_the_handlers_back(tmp_path,
+                                                                          monkeypatch):
+    """``cli.main()`` called in a Python session (its arguments from
+    ``sys.argv``) and interrupted mid-run gives the session its Ctrl-C and
+    SIGTERM handlers back; only the executable (``cli.console``, the whole
+    process) keeps ignoring them to its end."""
+    from skfem_peel import cli, stream
+
+    real = stream.RunDirectory.__call__
+
+    def cut(self, result, row):
+        if row < 3:
+            return real(self, result, row)
+        raise KeyboardInterrupt
+    monkeypatch.setattr(stream.RunDirectory, "__call__", cut)
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    d = tmp_path / "d"
+    monkeypatch.setattr(sys, "argv", ["skfem-peel", "run", str(CASE_III), "-o", str(d), "-q",
+                                      "-n", "20"])
+    try:
+        assert cli.main() == 130
+        after = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    finally:
+        signal.signal(signal.SIGINT, before[0])
+        signal.signal(signal.SIGTERM, before[1])
+    assert after == before
+    assert json.loads((d / "status.json").read_text())["status"] == "interrupted"
