@@ -208,6 +208,13 @@ class Pattern:
         nd = self.node_dofs[:, rows]                          # (3, k), -1: prescribed
         return np.where(nd >= 0, v[nd], 0.0)
 
+    def free_dofs(self, nodes: np.ndarray) -> np.ndarray:
+        """The free DOFs (indices into a free-DOF vector) of the model
+        ``nodes``, those of nodes without one left out."""
+        rows = np.take(self.fpos, nodes)
+        nd = self.node_dofs[:, rows[rows >= 0]]
+        return nd[nd >= 0]
+
     def end_values(self, v, nodes, keep=None):
         """The entries ``(3, k)`` of the free-DOF vector ``v`` at the model
         nodes ``nodes`` (member ends): 0 at prescribed DOFs, at nodes

@@ -11,6 +11,8 @@ so their local problems are independent).  Every local step lowers the local
 and so the global energy: the relaxation cannot spoil the global iteration's
 convergence, only save it iterations.
 """
+import weakref
+
 import numpy as np
 
 from . import fast
@@ -207,7 +209,7 @@ class Relaxation:
         where a full evaluation is needed (the NumPy evaluation, which keeps
         whole member states; substrate contact; or when the members are a
         large part of all)."""
-        from .problem import Evaluation, Sums     # (problem imports this module)
+        from .problem import Evaluation           # (problem imports this module)
         pb = self.problem
         m = pb.model
         if not pb._fused or pb.contact or not ev.ms.lean:
@@ -248,8 +250,8 @@ class Relaxation:
         sums = None
         if ev.sums is not None:
             sums = _patched_sums(ev, geo.x, x, nodes, ipl, lp, old.N[E], old.l[E], new,
-                                 energies, E, ip, W_E, A_ip, Sums)
-        free_dofs = self._free_dofs(np.unique(m.t[:, E]))
+                                 energies, E, ip, W_E, A_ip)
+        free_dofs = pb.pattern.free_dofs(np.unique(m.t[:, E]))
         if inplace:
             saved = [(a, idx, a[idx].copy()) for a, idx in (
                 (ev.l_p, ipl), (ev.active, ipl), (ev.moving, ipl), (old.l, E), (old.N, E),
@@ -276,7 +278,6 @@ class Relaxation:
             _put(moving, ipl, mov)
         for a, b in ((l, new.l), (N, new.N), (dN_dl, new.dN_dl), (slack, new.slack)):
             _put(a, E, b)
-        g.flags.writeable = True
         pb.member_forces(E, dF, out=g)
         if energies is not None:
             W, A = energies if inplace else (energies[0].copy(), energies[1].copy())
@@ -297,13 +298,6 @@ class Relaxation:
         if sums is not None and ev.energies is not None and energies is not None:
             out.energies = energies
         return out, E.size, energies, dW, undo
-
-    def _free_dofs(self, nodes: np.ndarray) -> np.ndarray:
-        """The free DOFs (indices into a free-DOF vector) of ``nodes``."""
-        p = self.problem.pattern
-        fp = p.fpos[nodes]
-        d = p.node_dofs[:, fp[fp >= 0]]
-        return d[d >= 0]
 
     def relaxed(self, state, it, nodes, stats, residual=False, consume=False):
         """A new iterate: ``it`` with its free ``nodes`` relaxed (the local
@@ -333,7 +327,6 @@ class Relaxation:
         new = Iterate(x, ev, ev.g, ev.g, float(np.linalg.norm(ev.g)), np.zeros(0, np.int64),
                       _energies=energies)
         if dW is not None:
-            import weakref
             it._change = (weakref.ref(new), dW)
         new.restore = undo if undo is not None else _nothing
         return new
@@ -448,7 +441,7 @@ def _put(a: np.ndarray, idx: np.ndarray, v) -> None:
     a.flags.writeable = w
 
 
-def _patched_sums(ev, x0, x, nodes, ipl, lp, oN, ol, new, energies, E, ip, W_E, A_ip, Sums):
+def _patched_sums(ev, x0, x, nodes, ipl, lp, oN, ol, new, energies, E, ip, W_E, A_ip):
     """``ev``'s sums (:class:`~skfem_peel.problem.Sums`) with the members
     ``E`` changed (old forces ``oN`` and lengths ``ol``, new state ``new``,
     new energies ``W_E``), their fronts ``ip`` (the live ones ``ipl`` at new
@@ -456,6 +449,7 @@ def _patched_sums(ev, x0, x, nodes, ipl, lp, oN, ol, new, energies, E, ip, W_E, 
     ``nodes`` and those fronts (``x0`` -> ``x``).  A maximum stays exact: where
     the old one may have sat at a changed entry it is taken again over the
     whole array (``N_max``: None, for the caller's array once patched)."""
+    from .problem import Sums                     # (problem imports this module)
     m = ev.problem.model
     s = ev.sums
     nN = new.N
